@@ -1,0 +1,1 @@
+"""LangAuto on SUMO: routes, instructions, expert, closed-loop runner, metrics, data, reports."""

@@ -1,0 +1,748 @@
+"""The co-simulation world: the only module that imports libsumo.
+
+``World(scenario)`` starts SUMO at 10 Hz for a scenario, spawns the ego on its
+route and steps. The ego is driven from outside (steer/throttle/brake through
+:func:`sumo_scenarios.ego.bicycle_step`) and placed in SUMO with ``moveToXY`` each
+step, so traffic and pedestrians react to it; its state lives in our model, not
+SUMO's. Everything handed out is a frozen dataclass in SI units, world frame
+(x east, y north, m; yaw counter-clockwise from +x, rad).
+
+libsumo runs one simulation per process: one ``World`` at a time; parallel runs
+use processes.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import tempfile
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import shapely
+from shapely.geometry import LineString, Polygon as SPolygon
+
+from sumo_scenarios.demand import EGO_TYPE, Demand, write_demand
+from sumo_scenarios.ego import Control, EgoMotion, EgoParams, bicycle_step
+from sumo_scenarios.geometry import Bitmap, box_corners, boxes_overlap
+from sumo_scenarios.scenario import (BlockedLane, CutIn, LeaderBrake, RedLightRunner, Scenario, ScenarioError,
+                                     SuddenCrossing)
+from towns import TownFiles, netfile, resolve_net
+from towns.compile import sumo_home
+
+sumo_home()  # SUMO_HOME from the eclipse-sumo wheel, before libsumo loads
+import libsumo  # noqa: E402  (this is the one module that imports it)
+
+DT_S = 0.1
+STEPS_PER_S = 10  # time_s = step / STEPS_PER_S, exact in decimal
+EGO_ID = "ego"
+MAP_TOLERANCE_M = 1.5  # SUMO's mapped ego position may differ this much from ours before it is re-mapped freely
+ROUTE_STEP_M = 1.0  # spacing of the route centreline's points (the leaderboard's 1 m)
+PEDESTRIAN_BOX_M = (0.5, 0.6)  # length, width of a walking person's footprint
+_V = dict(pos=0x42, angle=0x43, speed=0x40, length=0x44, width=0x4D, vclass=0x49)
+
+
+class WorldError(RuntimeError):
+    """The simulation could not start or step (bad route, SUMO error)."""
+
+
+# ------------------------------------------------------------------ what the world hands out
+@dataclass(frozen=True)
+class EgoState:
+    x_m: float  # box centre
+    y_m: float
+    yaw_rad: float
+    speed_mps: float
+    accel_mps2: float
+    steer_rad: float  # front wheel angle, + left
+    length_m: float
+    width_m: float
+    edge_id: str  # SUMO's edge under the ego ('' when off the drivable area; ':...' inside a junction)
+    lane_index: int
+    lane_pos_m: float
+    on_road: bool  # centre inside the drivable area (lanes + junctions)
+
+
+@dataclass(frozen=True)
+class Actor:
+    id: str
+    kind: str  # vehicle | cyclist | pedestrian
+    x_m: float  # box centre
+    y_m: float
+    yaw_rad: float
+    speed_mps: float
+    length_m: float
+    width_m: float
+
+
+@dataclass(frozen=True)
+class TrafficLight:
+    tls_id: str
+    state: str  # red | yellow | green | off
+    distance_m: float  # from the ego's front to the stop line
+
+
+@dataclass(frozen=True)
+class Collision:
+    other_id: str
+    other_kind: str  # vehicle | cyclist | pedestrian | static
+    source: str  # sumo | box | road_edge | building
+
+
+@dataclass(frozen=True)
+class LightPassed:
+    tls_id: str
+    state: str  # the state when the ego crossed the stop line
+
+
+@dataclass(frozen=True)
+class EventFired:
+    kind: str  # the scenario event kind
+    index: int  # position in scenario.events (-1: jaywalker)
+    actor_id: str
+    x_m: float
+    y_m: float
+
+
+@dataclass(frozen=True)
+class WorldState:
+    step: int
+    time_s: float
+    ego: EgoState
+    actors: tuple[Actor, ...]  # within actor_radius_m of the ego, nearest first
+    lights: tuple[TrafficLight, ...]  # next lights on the ego's route, nearest first
+    collisions: tuple[Collision, ...]  # contacts that began this step
+    lights_passed: tuple[LightPassed, ...]  # stop lines crossed this step (red ones are infractions)
+    events: tuple[EventFired, ...]  # scenario events that fired this step
+    route_edges: tuple[str, ...]  # the ego's SUMO route from its current edge on
+
+    @property
+    def red_lights_crossed(self) -> tuple[LightPassed, ...]:
+        return tuple(lp for lp in self.lights_passed if lp.state == "red")
+
+
+@dataclass(frozen=True)
+class RoutePath:
+    """Centreline of the ego's route through lanes and junctions: (N, 2) points about 1 m apart, arc length (N,)."""
+
+    xy: np.ndarray
+    s_m: np.ndarray
+    edges: tuple[str, ...]
+
+    @property
+    def length_m(self) -> float:
+        return float(self.s_m[-1])
+
+    def pose_at(self, s_m: float) -> tuple[float, float, float]:
+        s = min(max(s_m, 0.0), self.length_m)
+        x, y = np.interp(s, self.s_m, self.xy[:, 0]), np.interp(s, self.s_m, self.xy[:, 1])
+        i = int(np.clip(np.searchsorted(self.s_m, s), 1, len(self.s_m) - 1))
+        d = self.xy[i] - self.xy[i - 1]
+        return float(x), float(y), math.atan2(d[1], d[0])
+
+
+_LIGHT = {"r": "red", "R": "red", "y": "yellow", "Y": "yellow", "g": "green", "G": "green"}
+_OPEN: list["World"] = []
+_DRIVABLE_CACHE: dict[str, object] = {}
+
+
+def _kind(vclass: str) -> str:
+    return "cyclist" if vclass == "bicycle" else "vehicle"
+
+
+def _sumo_angle(yaw_rad: float) -> float:
+    """Our yaw (ccw from +x, rad) -> SUMO's heading (degrees clockwise from north)."""
+    return (90.0 - math.degrees(yaw_rad)) % 360.0
+
+
+def _yaw(sumo_deg: float) -> float:
+    return math.radians(90.0 - sumo_deg)
+
+
+class World:
+    """One running SUMO simulation of a scenario with an externally driven ego."""
+
+    def __init__(self, scenario: Scenario, *, route: tuple[str, ...] | None = None, actor_radius_m: float = 50.0,
+                 ego: EgoParams = EgoParams(), work_dir: Path | None = None):
+        self.scenario = scenario
+        self.params = ego
+        self.actor_radius_m = actor_radius_m
+        self.files: TownFiles = resolve_net(scenario.map_ref)
+        self.rng = random.Random(f"{scenario.seed}:world")  # events and jaywalkers
+        self._tmp = tempfile.TemporaryDirectory(prefix="langauto-world-") if work_dir is None else None
+        self.work_dir = Path(work_dir or self._tmp.name)
+        self.work_dir.mkdir(parents=True, exist_ok=True)
+        self.route = tuple(route or scenario.ego.route) or self._random_route()
+        gap = netfile.first_gap(self.files.net, self.route)
+        if gap is not None:
+            raise ScenarioError(scenario.source, f"ego.route[{gap + 1}]",
+                                f"an edge a car can reach from {self.route[gap]!r}", self.route[gap + 1])
+        demand_rng = random.Random(f"{scenario.seed}:demand")
+        self.demand = write_demand(scenario, self.files.net, self.work_dir / "demand.rou.xml", demand_rng, ego,
+                                   ego_route=self.route)
+        self.sumo_args = ["sumo", "-n", str(self.files.net), "-r", str(self.demand.path),
+                          "--step-length", f"{DT_S}", "--seed", str(scenario.seed),
+                          "--collision.check-junctions", "true", "--collision.action", "warn",
+                          "--time-to-teleport", "120", "--ignore-route-errors", "true",
+                          "--no-step-log", "true", "--no-warnings", "true", "--xml-validation", "never",
+                          "--pedestrian.model", "striping", "--max-depart-delay", "20"]
+        self.route_path: RoutePath | None = None
+        self._started = False
+
+    # -------------------------------------------------------------- set-up
+    def _random_route(self) -> tuple[str, ...]:
+        rng = random.Random(f"{self.scenario.seed}:ego_route")
+        pool = [e for e in netfile.edge_infos(self.files.net) if e.driving_lanes > 0 and e.length_m > 30]
+        best = None
+        for _ in range(200):
+            a, b = rng.choice(pool), rng.choice(pool)
+            found = netfile.shortest_path(self.files.net, a.id, b.id)
+            if found and found[1] >= self.scenario.ego.min_route_m:
+                return found[0]
+            if found and (best is None or found[1] > best[1]):
+                best = found
+        if best is None:
+            raise WorldError(f"{self.scenario.source}: no drivable route found in {self.files.net}")
+        return best[0]
+
+    def start(self) -> WorldState:
+        """Start SUMO, spawn the ego and the scenario's fixed actors; returns the state at t = 0."""
+        if _OPEN:
+            raise WorldError("a World is already running in this process (libsumo runs one simulation per "
+                             "process): close it first, or use another process")
+        try:
+            libsumo.start(self.sumo_args)
+        except Exception as exc:  # libsumo raises its own TraCIException / FatalTraCIError
+            raise WorldError(f"SUMO did not start for {self.scenario.source}: {exc}") from None
+        _OPEN.append(self)
+        self._started = True
+        try:
+            return self._setup()
+        except Exception:
+            self.close()
+            raise
+
+    def _setup(self) -> WorldState:
+        libsumo.simulationStep()  # inserts the ego (first in the route file) before any traffic
+        if EGO_ID not in libsumo.vehicle.getIDList():
+            raise ScenarioError(self.scenario.source, "ego.route", "a route the ego can be inserted on",
+                                " ".join(self.route))
+        libsumo.vehicle.setSpeedMode(EGO_ID, 0)
+        libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)
+        self.traffic = Traffic(self.demand, random.Random(f"{self.scenario.seed}:traffic"))
+        self.traffic.populate()
+        self.route_path = self._route_path()
+        start_s = min(self.params.length_m / 2 + 2.0, self.route_path.length_m / 2)
+        x, y, yaw = self.route_path.pose_at(start_s)
+        self.motion = EgoMotion(x, y, yaw, self.scenario.ego.start_speed_mps)
+        self._drivable = self._drivable_area()
+        self._buildings, self._building_ids = self._building_tree()
+        self.step_index = 0
+        self._contacts: set[str] = set()
+        self._was_on_road = True
+        self._next_tls: tuple | None = None
+        self._pending: dict[str, callable] = {}
+        self._on_route, self._front, self._edge = True, (0.0, 0.0), ""
+        self._crossers: list[_Crosser] = []
+        self._n_jaywalkers = 0
+        self._fired: list[EventFired] = []
+        self._events = [_make_event(i, ev) for i, ev in enumerate(self.scenario.events)]
+        self._jaywalk_times = sorted(self.rng.uniform(2.0, max(3.0, 0.9 * self.scenario.duration_s))
+                                     for _ in range(self.scenario.pedestrians.jaywalkers))
+        self._walk_edges = [e for e in netfile.edge_infos(self.files.net) if e.has_sidewalk and e.length_m > 25]
+        self._place_ego()
+        libsumo.simulationStep()
+        self.step_index = 0
+        for ev in self._events:
+            ev.setup(self)
+        libsumo.vehicle.subscribeContext(EGO_ID, libsumo.CMD_GET_VEHICLE_VARIABLE, self.actor_radius_m,
+                                         [_V["pos"], _V["angle"], _V["speed"], _V["length"], _V["width"],
+                                          _V["vclass"]])
+        libsumo.vehicle.subscribeContext(EGO_ID, libsumo.CMD_GET_PERSON_VARIABLE, self.actor_radius_m,
+                                         [_V["pos"], _V["angle"], _V["speed"]])
+        return self._observe()
+
+    def _route_path(self) -> RoutePath:
+        pts: list[tuple[float, float]] = []
+        for i, edge in enumerate(self.route):
+            nxt = self.route[i + 1] if i + 1 < len(self.route) else None
+            lanes = [f"{edge}_{k}" for k in range(libsumo.edge.getLaneNumber(edge))]
+            lanes = [ln for ln in lanes if "passenger" in libsumo.lane.getAllowed(ln) or not libsumo.lane.getAllowed(ln)]
+            lane, via = lanes[0], None
+            if nxt is not None:
+                for ln in lanes:
+                    link = next((lk for lk in libsumo.lane.getLinks(ln) if lk[0].rsplit("_", 1)[0] == nxt), None)
+                    if link is not None:
+                        lane, via = ln, link[4]
+                        break
+            pts.extend(libsumo.lane.getShape(lane))
+            if via:
+                pts.extend(libsumo.lane.getShape(via))
+        xy = np.asarray(pts, dtype=float)[:, :2]  # (N, 2)
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(xy, axis=0), axis=1) > 1e-3])
+        xy = xy[keep]
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])  # (N,)
+        dense = np.linspace(0.0, s[-1], max(2, int(math.ceil(s[-1] / ROUTE_STEP_M)) + 1))  # (M,) ~1 m apart
+        xy = np.stack([np.interp(dense, s, xy[:, 0]), np.interp(dense, s, xy[:, 1])], axis=1)  # (M, 2)
+        return RoutePath(xy, dense, self.route)
+
+    def _drivable_area(self):
+        key = str(self.files.net)
+        if key not in _DRIVABLE_CACHE:
+            parts = []
+            for ln in libsumo.lane.getIDList():
+                allowed = libsumo.lane.getAllowed(ln)
+                if allowed and "passenger" not in allowed:
+                    continue
+                shape = libsumo.lane.getShape(ln)
+                if len(shape) >= 2:
+                    parts.append(LineString(shape).buffer(libsumo.lane.getWidth(ln) / 2 + 0.3, cap_style="flat"))
+            for j in libsumo.junction.getIDList():
+                shape = libsumo.junction.getShape(j)
+                if len(shape) >= 3:
+                    parts.append(SPolygon(shape).buffer(0.3))
+            polys = [g for part in parts for g in getattr(part, "geoms", [part])]
+            _DRIVABLE_CACHE[key] = Bitmap(polys, resolution_m=0.2)
+        return _DRIVABLE_CACHE[key]
+
+    def _building_tree(self):
+        if self.files.poly is None or not Path(self.files.poly).exists():
+            return None, []
+        polys, ids = [], []
+        for p in ET.parse(self.files.poly).getroot().iter("poly"):
+            if p.get("type") == "building":
+                pts = [tuple(map(float, q.split(","))) for q in p.get("shape").split()]
+                if len(pts) >= 3:
+                    polys.append(SPolygon(pts))
+                    ids.append(p.get("id"))
+        return (shapely.STRtree(polys), ids) if polys else (None, [])
+
+    # -------------------------------------------------------------- stepping
+    def step(self, control: Control) -> WorldState:
+        """Apply ``control`` for one 0.1 s step and return what happened."""
+        if not self._started:
+            raise WorldError("World.step before World.start")
+        self.motion = bicycle_step(self.motion, control, DT_S, self.params)
+        self._place_ego()
+        try:
+            libsumo.simulationStep()
+        except libsumo.TraCIException as exc:
+            raise WorldError(f"SUMO step {self.step_index} failed: {exc}") from None
+        self.step_index += 1
+        self.traffic.top_up()
+        self._sync_route()
+        t = self.step_index * DT_S
+        for ev in self._events:
+            ev.tick(self, t)
+        while self._jaywalk_times and self._jaywalk_times[0] <= t:
+            self._jaywalk_times.pop(0)
+            self._spawn_jaywalker()
+        self._move_crossers(t)
+        self._run_pending()
+        return self._observe()
+
+    def _place_ego(self) -> None:
+        """Put SUMO's ego where ours is.
+
+        Mapping onto the ego's own route (keepRoute=1) is cheap; when SUMO's mapped
+        position strays from ours (a wrong turn, off the road) the next placements
+        search the whole network (keepRoute=2) until the ego is back on a route lane.
+        """
+        m, half = self.motion, self.params.length_m / 2
+        fx, fy = m.x_m + half * math.cos(m.yaw_rad), m.y_m + half * math.sin(m.yaw_rad)  # SUMO: front bumper
+        libsumo.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, _sumo_angle(m.yaw_rad), keepRoute=1 if self._on_route else 2)
+        self._front = (fx, fy)
+
+    def _sync_route(self) -> None:
+        """Keep the ego's SUMO route equal to where it actually goes."""
+        sx, sy = libsumo.vehicle.getPosition(EGO_ID)
+        edge = self._edge = libsumo.vehicle.getRoadID(EGO_ID)
+        mapped_ok = math.hypot(sx - self._front[0], sy - self._front[1]) < MAP_TOLERANCE_M
+        was_free = not self._on_route
+        self._on_route = mapped_ok and bool(edge)
+        if not was_free or not edge or edge.startswith(":"):
+            return
+        if edge not in libsumo.vehicle.getRoute(EGO_ID):
+            found = libsumo.simulation.findRoute(edge, self.route[-1], vType=EGO_TYPE)
+            try:
+                libsumo.vehicle.setRoute(EGO_ID, list(found.edges) if found.edges else [edge])
+            except libsumo.TraCIException:
+                pass  # SUMO's own idea of the current edge lags ours; the next step tries again
+
+    def _observe(self) -> WorldState:
+        m, p = self.motion, self.params
+        ego_box = box_corners(m.x_m, m.y_m, m.yaw_rad, p.length_m, p.width_m)  # (4, 2)
+        on_road = self._drivable.contains(m.x_m, m.y_m)
+        box_inside = on_road and all(self._drivable.contains(x, y) for x, y in ego_box.tolist())
+        actors = self._actors()
+        contacts: dict[str, Collision] = {}
+        for c in libsumo.simulation.getCollisions():
+            if EGO_ID in (c.collider, c.victim):
+                other = c.victim if c.collider == EGO_ID else c.collider
+                kind = "pedestrian" if "person" in (c.victimType + c.colliderType).lower() or other.startswith(
+                    ("ped", "jay", "cross_p")) else "vehicle"
+                contacts[other] = Collision(other, kind, "sumo")
+        for a in actors:
+            if a.id in contacts or math.hypot(a.x_m - m.x_m, a.y_m - m.y_m) > 8.0:
+                continue
+            if boxes_overlap(ego_box, box_corners(a.x_m, a.y_m, a.yaw_rad, a.length_m, a.width_m)):
+                contacts[a.id] = Collision(a.id, a.kind, "box")
+        if not box_inside:
+            contacts["road_edge"] = Collision("road_edge", "static", "road_edge")
+        if self._buildings is not None and not box_inside:  # buildings stand off the drivable area
+            for i in self._buildings.query(SPolygon(ego_box), predicate="intersects"):
+                bid = self._building_ids[int(i)]
+                contacts[bid] = Collision(bid, "static", "building")
+        new = tuple(c for k, c in contacts.items() if k not in self._contacts)
+        self._contacts = set(contacts)
+        lights = []
+        passed = []
+        for tls_id, link, dist, state in libsumo.vehicle.getNextTLS(EGO_ID):
+            lights.append(TrafficLight(tls_id, _LIGHT.get(state, "off"), float(dist)))
+        head = (lights[0].tls_id, lights[0].distance_m, lights[0].state) if lights else None
+        prev = self._next_tls
+        if prev is not None and prev[1] < 10.0 and (head is None or head[0] != prev[0] or head[1] > prev[1] + 1.0):
+            passed.append(LightPassed(prev[0], prev[2]))
+        self._next_tls = head
+        edge, lane = libsumo.vehicle.getRoadID(EGO_ID), libsumo.vehicle.getLaneIndex(EGO_ID)
+        self._edge = edge
+        if lane < 0 or not on_road:  # off the drivable area: no lane to report (SUMO may map it to a sidewalk)
+            edge, lane = "", -1
+        ego = EgoState(m.x_m, m.y_m, m.yaw_rad, m.speed_mps, m.accel_mps2, m.steer_rad, p.length_m, p.width_m,
+                       edge, lane, libsumo.vehicle.getLanePosition(EGO_ID) if edge else 0.0, on_road)
+        fired, self._fired = tuple(self._fired), []
+        return WorldState(self.step_index, self.step_index / STEPS_PER_S, ego, actors, tuple(lights), new,
+                          tuple(passed), fired, tuple(libsumo.vehicle.getRoute(EGO_ID)[
+                              max(0, libsumo.vehicle.getRouteIndex(EGO_ID)):]))
+
+    def _actors(self) -> tuple[Actor, ...]:
+        m = self.motion
+        out = []
+        scripted = {c.actor_id: c for c in self._crossers}
+        for aid, v in libsumo.vehicle.getContextSubscriptionResults(EGO_ID).items():
+            if aid == EGO_ID:
+                continue
+            if _V["pos"] not in v:  # libsumo also reports the person type's own variables
+                continue
+            if _V["vclass"] in v:  # a vehicle: SUMO's position is its front bumper
+                yaw, half = _yaw(v[_V["angle"]]), v[_V["length"]] / 2
+                x, y = v[_V["pos"]][0] - half * math.cos(yaw), v[_V["pos"]][1] - half * math.sin(yaw)
+                kind = _kind(v[_V["vclass"]])
+            else:
+                yaw, (x, y), kind = _yaw(v[_V["angle"]]), v[_V["pos"]][:2], "pedestrian"
+            speed = scripted[aid].speed_mps if aid in scripted else v[_V["speed"]]
+            size = (v[_V["length"]], v[_V["width"]]) if kind != "pedestrian" else PEDESTRIAN_BOX_M
+            out.append(Actor(aid, kind, x, y, yaw, speed, *size))
+        out.sort(key=lambda a: (a.x_m - m.x_m) ** 2 + (a.y_m - m.y_m) ** 2)
+        return tuple(out)
+
+    # -------------------------------------------------------------- scripted actors
+    def _run_pending(self) -> None:
+        if not self._pending:
+            return
+        present = set(libsumo.vehicle.getIDList())
+        for vid in [v for v in self._pending if v in present]:
+            self._pending.pop(vid)(vid)
+
+    def spawn_crosser(self, actor_id: str, kind: str, start: np.ndarray, end: np.ndarray, speed_mps: float,
+                      edge: str) -> None:
+        """A pedestrian or cyclist that walks/rides straight from ``start`` to ``end`` (scripted)."""
+        t0 = self.step_index * DT_S
+        if kind == "pedestrian":
+            libsumo.person.add(actor_id, edge, 0.0)
+            libsumo.person.appendWaitingStage(actor_id, 1e5)
+        else:
+            libsumo.route.add(f"r_{actor_id}", [edge])
+            libsumo.vehicle.add(actor_id, f"r_{actor_id}", typeID="scripted_bike", depart="now")
+            libsumo.vehicle.setSpeedMode(actor_id, 0)
+        self._crossers.append(_Crosser(actor_id, kind, start, end, speed_mps, t0, edge))
+
+    def _move_crossers(self, t: float) -> None:
+        keep = []
+        for c in self._crossers:
+            total = float(np.linalg.norm(c.end - c.start))
+            done = min(1.0, (t - c.t0) * c.speed_mps / max(total, 1e-6))
+            xy = c.start + (c.end - c.start) * done
+            yaw = math.atan2(*(c.end - c.start)[::-1])
+            try:
+                if c.kind == "pedestrian":
+                    libsumo.person.moveToXY(c.actor_id, c.edge, xy[0], xy[1], _sumo_angle(yaw), keepRoute=2)
+                else:
+                    half = 0.85
+                    libsumo.vehicle.moveToXY(c.actor_id, "", -1, xy[0] + half * math.cos(yaw),
+                                             xy[1] + half * math.sin(yaw), _sumo_angle(yaw), keepRoute=2)
+            except libsumo.TraCIException:
+                continue  # not inserted yet (the first step) or already gone
+            if done < 1.0:
+                keep.append(c)
+            else:
+                try:
+                    (libsumo.person if c.kind == "pedestrian" else libsumo.vehicle).remove(c.actor_id)
+                except libsumo.TraCIException:
+                    pass
+        self._crossers = keep
+
+    def _spawn_jaywalker(self) -> None:
+        if not self._walk_edges:
+            return
+        e = self.rng.choice(self._walk_edges)
+        pos = self.rng.uniform(10.0, e.length_m - 10.0)
+        self._n_jaywalkers += 1
+        aid = f"jay{self._n_jaywalkers}"
+        start, end = self.crossing_line(e.id, pos)
+        self.spawn_crosser(aid, "pedestrian", start, end, self.rng.uniform(1.0, 1.8), e.id)
+        self._fired.append(EventFired("jaywalker", -1, aid, float(start[0]), float(start[1])))
+
+    def crossing_line(self, edge: str, pos_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """From 1.5 m beyond the right kerb of ``edge`` at ``pos_m`` to beyond the far side of the road."""
+        lanes = [f"{edge}_{k}" for k in range(libsumo.edge.getLaneNumber(edge))]
+        width = sum(libsumo.lane.getWidth(ln) for ln in lanes)
+        x, y, yaw = _point_on(libsumo.lane.getShape(lanes[0]), pos_m)
+        right = np.array([math.sin(yaw), -math.cos(yaw)])
+        start = np.array([x, y]) + right * (libsumo.lane.getWidth(lanes[0]) / 2 + 1.5)
+        return start, start - right * (2 * width + 3.0)
+
+    def fire(self, kind: str, index: int, actor_id: str, x_m: float, y_m: float) -> None:
+        self._fired.append(EventFired(kind, index, actor_id, x_m, y_m))
+
+    # -------------------------------------------------------------- teardown
+    def close(self) -> None:
+        if self._started:
+            try:
+                libsumo.close()
+            except Exception:
+                pass
+            self._started = False
+            if self in _OPEN:
+                _OPEN.remove(self)
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+    def __enter__(self) -> "World":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class Traffic:
+    """Keeps the scenario's background vehicles and pedestrians in the network.
+
+    Each vehicle slot keeps its type; when a vehicle arrives, the slot's next vehicle
+    departs on another route from the pool, and likewise for pedestrians, so the
+    counts hold for the whole run. Draws come from ``rng`` in a fixed order.
+    """
+
+    def __init__(self, demand: Demand, rng: random.Random):
+        self.demand, self.rng = demand, rng
+        self._generation: dict[str, int] = {}
+
+    def populate(self) -> None:
+        for slot, kind in enumerate(self.demand.vehicle_kinds):
+            self._add_vehicle(f"bg{slot}", kind, first=True)
+        for slot in range(self.demand.pedestrians):
+            self._add_person(f"ped{slot}", first=True)
+
+    def top_up(self) -> None:
+        for vid in libsumo.simulation.getArrivedIDList():
+            if vid.startswith("bg"):
+                slot = vid.split(".")[0]
+                self._add_vehicle(slot, self.demand.vehicle_kinds[int(slot[2:])], first=False)
+        for pid in libsumo.simulation.getArrivedPersonIDList():
+            if pid.startswith("ped"):
+                self._add_person(pid.split(".")[0], first=False)
+
+    def _next_id(self, slot: str) -> str:
+        gen = self._generation[slot] = self._generation.get(slot, -1) + 1
+        return f"{slot}.{gen}"
+
+    def _add_vehicle(self, slot: str, kind: str, first: bool) -> None:
+        pool = self.demand.route_pool["bicycle" if kind == "bicycle" else "motor"]
+        libsumo.vehicle.add(self._next_id(slot), self.rng.choice(pool), typeID=kind, depart="now",
+                            departLane="best", departPos="random_free" if first else "base",
+                            departSpeed="avg" if first else "0")
+
+    def _add_person(self, slot: str, first: bool) -> None:
+        edges = self.demand.walk_edges
+        for _ in range(10):
+            a, b = self.rng.choice(edges), self.rng.choice(edges)
+            pos = self.rng.uniform(0.0, libsumo.lane.getLength(f"{a}_0"))
+            if a == b:
+                continue
+            stages = libsumo.simulation.findIntermodalRoute(a, b)
+            if stages and any(st.edges for st in stages):
+                pid = self._next_id(slot)
+                libsumo.person.add(pid, a, pos if first else 0.0)
+                for st in stages:
+                    libsumo.person.appendStage(pid, st)
+                return
+
+
+@dataclass
+class _Crosser:
+    actor_id: str
+    kind: str
+    start: np.ndarray
+    end: np.ndarray
+    speed_mps: float
+    t0: float
+    edge: str
+
+
+def _point_on(shape, pos_m: float) -> tuple[float, float, float]:
+    xy = np.asarray(shape, dtype=float)[:, :2]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    pos = min(max(pos_m, 0.0), s[-1])
+    i = int(np.clip(np.searchsorted(s, pos), 1, len(s) - 1))
+    d = xy[i] - xy[i - 1]
+    return float(np.interp(pos, s, xy[:, 0])), float(np.interp(pos, s, xy[:, 1])), math.atan2(d[1], d[0])
+
+
+# ------------------------------------------------------------------ scenario events
+class _Event:
+    def __init__(self, index: int, spec):
+        self.index, self.spec, self.done = index, spec, False
+
+    def setup(self, world: World) -> None:
+        pass
+
+    def tick(self, world: World, t: float) -> None:
+        pass
+
+
+class _SuddenCrossing(_Event):
+    def tick(self, world: World, t: float) -> None:
+        if self.done:
+            return
+        sp: SuddenCrossing = self.spec
+        start, end = world.crossing_line(sp.edge, sp.pos_m)
+        mid = (start + end) / 2
+        m = world.motion
+        if math.hypot(mid[0] - m.x_m, mid[1] - m.y_m) <= sp.trigger_distance_m:
+            self.done = True
+            aid = f"cross_{'p' if sp.actor == 'pedestrian' else 'c'}{self.index}"
+            world.spawn_crosser(aid, sp.actor, start, end, sp.speed_mps, sp.edge)
+            world.fire(sp.kind, self.index, aid, float(start[0]), float(start[1]))
+
+
+class _RedLightRunner(_Event):
+    def tick(self, world: World, t: float) -> None:
+        if self.done:
+            return
+        sp: RedLightRunner = self.spec
+        node = libsumo.edge.getToJunction(sp.edge)
+        jx, jy = libsumo.junction.getPosition(node)
+        m = world.motion
+        if math.hypot(jx - m.x_m, jy - m.y_m) > sp.trigger_distance_m:
+            return
+        self.done = True
+        lane = f"{sp.edge}_{libsumo.edge.getLaneNumber(sp.edge) - 1}"
+        links = libsumo.lane.getLinks(lane) or libsumo.lane.getLinks(f"{sp.edge}_0")
+        nxt = next((lk[0] for lk in links if lk[6] == "s"), links[0][0] if links else None)
+        route = [sp.edge] + ([nxt.rsplit("_", 1)[0]] if nxt else [])
+        aid = f"runner{self.index}"
+        length = libsumo.lane.getLength(lane)
+        libsumo.route.add(f"r_{aid}", route)
+        libsumo.vehicle.add(aid, f"r_{aid}", typeID="scripted_car", depart="now",
+                            departPos=f"{max(0.0, length - sp.speed_mps * 2.5):.1f}", departSpeed=f"{sp.speed_mps:.1f}",
+                            departLane="best")
+
+        def go(vid: str) -> None:
+            libsumo.vehicle.setSpeedMode(vid, 0b00110)  # ignore lights and right of way, keep accel limits
+            libsumo.vehicle.setSpeed(vid, sp.speed_mps)
+
+        world._pending[aid] = go
+        world.fire(sp.kind, self.index, aid, jx, jy)
+
+
+class _LeaderBrake(_Event):
+    def setup(self, world: World) -> None:
+        sp: LeaderBrake = self.spec
+        s_m = sp.gap_m + world.params.length_m
+        idx, pos = 0, s_m
+        while idx < len(world.route) - 1 and pos > libsumo.lane.getLength(f"{world.route[idx]}_0") - 1.0:
+            pos -= libsumo.lane.getLength(f"{world.route[idx]}_0")
+            idx += 1
+        self.aid = f"leader{self.index}"
+        libsumo.route.add(f"r_{self.aid}", list(world.route[idx:]))
+        libsumo.vehicle.add(self.aid, f"r_{self.aid}", typeID="scripted_car", depart="now",
+                            departPos=f"{max(0.0, pos):.1f}", departLane="best")
+        libsumo.vehicle.setMaxSpeed(self.aid, 8.0)
+        self.release_t = None
+
+    def tick(self, world: World, t: float) -> None:
+        sp: LeaderBrake = self.spec
+        if self.aid not in libsumo.vehicle.getIDList():
+            return
+        if not self.done and t >= sp.trigger_time_s:
+            self.done = True
+            libsumo.vehicle.setDecel(self.aid, sp.decel_mps2)
+            libsumo.vehicle.setEmergencyDecel(self.aid, max(sp.decel_mps2, 9.0))
+            libsumo.vehicle.setSpeedMode(self.aid, 0b11110)
+            libsumo.vehicle.setSpeed(self.aid, 0.0)
+            self.release_t = t + 3.0 + libsumo.vehicle.getSpeed(self.aid) / sp.decel_mps2
+            x, y = libsumo.vehicle.getPosition(self.aid)
+            world.fire(sp.kind, self.index, self.aid, x, y)
+        elif self.release_t is not None and t >= self.release_t:
+            self.release_t = None
+            libsumo.vehicle.setSpeed(self.aid, -1)
+
+
+class _BlockedLane(_Event):
+    def setup(self, world: World) -> None:
+        sp: BlockedLane = self.spec
+        aid = f"blocker{self.index}"
+        libsumo.route.add(f"r_{aid}", [sp.edge])
+        libsumo.vehicle.add(aid, f"r_{aid}", typeID="scripted_car", depart="now", departPos=f"{sp.pos_m:.1f}",
+                            departLane=str(sp.lane), departSpeed="0")
+        libsumo.vehicle.setSpeedMode(aid, 0)
+        libsumo.vehicle.setLaneChangeMode(aid, 0)
+        libsumo.vehicle.setSpeed(aid, 0.0)
+        x, y, _ = _point_on(libsumo.lane.getShape(f"{sp.edge}_{sp.lane}"), sp.pos_m)
+        world.fire(sp.kind, self.index, aid, x, y)
+
+
+class _CutIn(_Event):
+    def tick(self, world: World, t: float) -> None:
+        if self.done:
+            return
+        sp: CutIn = self.spec
+        if libsumo.vehicle.getRoadID(EGO_ID) != sp.edge:
+            return
+        n = libsumo.edge.getLaneNumber(sp.edge)
+        ego_lane = libsumo.vehicle.getLaneIndex(EGO_ID)
+        pos = libsumo.vehicle.getLanePosition(EGO_ID)
+        lane_len = libsumo.lane.getLength(f"{sp.edge}_{ego_lane}")
+        if pos < sp.pos_m or pos + sp.ahead_m + 10.0 > lane_len:
+            return
+        others = [k for k in (ego_lane + 1, ego_lane - 1) if 0 <= k < n and (
+            not libsumo.lane.getAllowed(f"{sp.edge}_{k}") or "passenger" in libsumo.lane.getAllowed(f"{sp.edge}_{k}"))]
+        if not others:
+            return
+        other = others[0]
+        self.done = True
+        aid = f"cutin{self.index}"
+        speed = max(world.motion.speed_mps, 4.0)
+        libsumo.route.add(f"r_{aid}", [sp.edge])
+        libsumo.vehicle.add(aid, f"r_{aid}", typeID="scripted_car", depart="now",
+                            departPos=f"{pos + sp.ahead_m:.1f}", departLane=str(other), departSpeed=f"{speed:.1f}")
+
+        def cut(vid: str) -> None:
+            libsumo.vehicle.setLaneChangeMode(vid, 0)
+            libsumo.vehicle.changeLane(vid, ego_lane, 3.0)
+
+        world._pending[aid] = cut
+        x, y = libsumo.vehicle.getPosition(EGO_ID)
+        world.fire(sp.kind, self.index, aid, x, y)
+
+
+_EVENT_TYPES = {"sudden_crossing": _SuddenCrossing, "red_light_runner": _RedLightRunner,
+                "leader_brake": _LeaderBrake, "blocked_lane": _BlockedLane, "cut_in": _CutIn}
+
+
+def _make_event(index: int, spec) -> _Event:
+    return _EVENT_TYPES[spec.kind](index, spec)
+

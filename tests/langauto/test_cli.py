@@ -1,0 +1,51 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from langauto.cli import main as cli
+
+pytestmark = pytest.mark.sumo
+
+
+def test_towns_stats_json_covers_all_towns_within_targets(capsys):
+    assert cli(["towns", "stats", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["town"] for r in rows] == ["Town01", "Town02", "Town03", "Town04", "Town05", "Town06", "Town07",
+                                         "Town10"]
+    assert all(r["failures"] == [] for r in rows)
+    assert rows[2]["ours"]["roundabouts"] >= 1
+
+
+def test_towns_stats_table(capsys):
+    assert cli(["towns", "stats", "--net", "Town02"]) == 0
+    out = capsys.readouterr().out
+    assert "Town02" in out and "ok" in out and "10/8" in out
+
+
+def test_towns_build_out(tmp_path, capsys):
+    assert cli(["towns", "build", "Town10", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "Town10.net.xml").exists() and (tmp_path / "Town10.poly.xml").exists()
+
+
+def test_scenario_check_good_and_bad(library, tmp_path, capsys):
+    assert cli(["scenario", "check", str(library / "cut_in.toml")]) == 0
+    assert "ok:" in capsys.readouterr().out
+    bad = tmp_path / "bad.toml"
+    bad.write_text('town = "Town01"\nduration_s = -1\n')
+    assert cli(["scenario", "check", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert str(bad) in err and "'duration_s'" in err
+
+
+def test_console_script_help_shows_defaults():
+    out = subprocess.run([sys.executable, "-m", "langauto.cli", "demo", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "demo_town01.toml" in out.stdout
+
+
+def test_demo_prints_its_summary(capsys):
+    assert cli(["demo"]) == 0
+    out = capsys.readouterr().out
+    for row in ("distance driven", "collisions", "lights passed", "route progress"):
+        assert row in out

@@ -1,0 +1,172 @@
+"""The World on real libsumo and real towns, small scenarios."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sumo_scenarios import Control, load_scenario, loads_scenario
+from sumo_scenarios.scenario import ScenarioError
+from sumo_scenarios.sim import World, WorldError
+
+pytestmark = pytest.mark.sumo
+
+BUSY = '''
+town = "Town01"
+seed = {seed}
+duration_s = 20
+[ego]
+route = ["c00_b1", "b1_b2", "b2_bw"]
+[traffic]
+vehicles = 40
+mix = {{ car = 0.7, truck = 0.1, bicycle = 0.2 }}
+[pedestrians]
+count = 30
+jaywalkers = 4
+'''
+
+
+def trajectories(seed: int, steps: int = 120, control=Control(throttle=0.3)):
+    sc = loads_scenario(BUSY.format(seed=seed))
+    out = []
+    with World(sc) as world:
+        st = world.start()
+        for _ in range(steps):
+            st = world.step(control)
+            out.append(tuple((a.id, round(a.x_m, 6), round(a.y_m, 6), round(a.speed_mps, 6)) for a in st.actors))
+    return out
+
+
+def test_same_seed_same_actor_trajectories():
+    a, b = trajectories(5), trajectories(5)
+    assert a == b
+    assert sum(len(frame) for frame in a) > 200  # there was traffic around the ego to compare
+    assert trajectories(6) != a
+
+
+def test_close_and_restart_in_one_process():
+    sc = loads_scenario(BUSY.format(seed=1))
+    for _ in range(3):
+        with World(sc) as world:
+            st = world.start()
+            for _ in range(5):
+                st = world.step(Control())
+            assert st.step == 5 and st.time_s == pytest.approx(0.5)
+
+
+def test_only_one_world_at_a_time():
+    sc = loads_scenario(BUSY.format(seed=1))
+    with World(sc) as first:
+        first.start()
+        with pytest.raises(WorldError, match="already running"):
+            World(sc).start()
+    with World(sc) as again:  # the first one closed cleanly
+        again.start()
+
+
+def test_ego_is_ours_and_sumo_follows_it():
+    sc = loads_scenario(BUSY.format(seed=2).replace("vehicles = 40", "vehicles = 0").replace("count = 30", "count = 0"))
+    with World(sc) as world:
+        st = world.start()
+        x0, y0 = st.ego.x_m, st.ego.y_m
+        assert st.ego.edge_id == "c00_b1" and st.ego.on_road
+        for _ in range(30):
+            st = world.step(Control(throttle=1.0))
+        # Town01's south road runs east: the ego moved east and SUMO put it on the same road
+        assert st.ego.x_m - x0 > 8.0 and abs(st.ego.y_m - y0) < 0.01
+        assert st.ego.edge_id == "c00_b1" and st.ego.lane_pos_m > 10.0
+        assert 7.0 < st.ego.speed_mps < 10.5
+        assert st.route_edges[0] == "c00_b1"
+
+
+def test_leaving_the_road_is_a_static_collision():
+    sc = loads_scenario(BUSY.format(seed=3).replace("vehicles = 40", "vehicles = 0"))
+    with World(sc) as world:
+        st = world.start()
+        kinds = []
+        for i in range(60):
+            st = world.step(Control(steer=0.5 if i < 12 else 0.0, throttle=0.6))  # right, over the kerb, on
+            kinds += [c.source for c in st.collisions]
+        assert not st.ego.on_road and st.ego.edge_id == ""
+        assert "road_edge" in kinds
+        assert kinds.count("road_edge") == 1  # reported once, when it began
+
+
+def test_driving_into_a_blocker_is_a_vehicle_collision(library):
+    sc = load_scenario(library / "blocked_lane.toml").replace(
+        traffic=load_scenario(library / "blocked_lane.toml").traffic.__class__(vehicles=0))
+    with World(sc) as world:
+        st = world.start()
+        assert [e.kind for e in st.events] == ["blocked_lane"]
+        hits = []
+        for _ in range(200):
+            st = world.step(Control(throttle=0.6))
+            hits += [c for c in st.collisions if c.other_kind == "vehicle"]
+            if hits:
+                break
+        assert hits and hits[0].other_id == "blocker0"
+
+
+def test_red_light_crossing_is_reported():
+    sc = loads_scenario(BUSY.format(seed=4).replace("vehicles = 40", "vehicles = 0").replace("count = 30", "count = 0"))
+    with World(sc) as world:
+        st = world.start()
+        passed = []
+        for _ in range(300):
+            st = world.step(Control(throttle=0.5))
+            passed += st.lights_passed
+            if passed:
+                break
+        assert passed and passed[0].tls_id == "b1"
+        assert passed[0].state in ("red", "yellow", "green")
+        assert st.red_lights_crossed == tuple(p for p in st.lights_passed if p.state == "red")
+
+
+@pytest.mark.parametrize("name,kind,actor", [
+    ("pedestrian_crossing", "sudden_crossing", "cross_p0"), ("cyclist_crossing", "sudden_crossing", "cross_c0"),
+    ("red_light_runner", "red_light_runner", "runner0"), ("leader_brake", "leader_brake", "leader0"),
+    ("cut_in", "cut_in", "cutin0"),
+])
+def test_events_fire_and_their_actor_comes_near(library, name, kind, actor):
+    from langauto.demo import LaneFollower
+
+    sc = load_scenario(library / f"{name}.toml")
+    with World(sc) as world:
+        st = world.start()
+        driver = LaneFollower(world.route_path)
+        fired, nearest = [], math.inf
+        for _ in range(int(sc.duration_s * 10)):
+            st = world.step(driver.act(st))
+            fired += [e for e in st.events if e.kind == kind]
+            for a in st.actors:
+                if a.id == actor:
+                    nearest = min(nearest, math.hypot(a.x_m - st.ego.x_m, a.y_m - st.ego.y_m))
+        assert [e.actor_id for e in fired] == [actor]
+        assert nearest < 15.0
+
+
+def test_jaywalkers_cross_mid_block():
+    sc = loads_scenario(BUSY.format(seed=7))
+    with World(sc) as world:
+        st = world.start()
+        starts = []
+        for _ in range(200):
+            st = world.step(Control())
+            starts += [e for e in st.events if e.kind == "jaywalker"]
+        assert len(starts) >= 2 and len({e.actor_id for e in starts}) == len(starts)
+
+
+def test_unconnected_route_is_a_scenario_error():
+    sc = loads_scenario(BUSY.format(seed=1))
+    with pytest.raises(ScenarioError, match="ego.route"):
+        World(sc, route=("c00_b1", "t1_t2"))
+
+
+def test_route_path_is_one_metre_centreline():
+    sc = loads_scenario(BUSY.format(seed=1))
+    with World(sc) as world:
+        world.start()
+        path = world.route_path
+        steps = np.diff(path.s_m)
+        assert np.all(steps <= 1.0 + 1e-9) and path.length_m > 150.0
+        assert path.edges == ("c00_b1", "b1_b2", "b2_bw")

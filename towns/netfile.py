@@ -1,0 +1,132 @@
+"""Reading built ``.net.xml`` files: the only module of ``towns`` that imports sumolib.
+
+Everything here reads a static file and hands out plain data (world frame, metres).
+The measures follow ``shared/reference/carla_towns.md``: internal edges left out,
+driving lanes are lanes that allow ``passenger``.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+
+@functools.lru_cache(maxsize=16)
+def _read(path: str, mtime: float):
+    import sumolib
+
+    return sumolib.net.readNet(path, withInternal=True, withPedestrianConnections=True)
+
+
+def read_net(path: Path):
+    """A sumolib Net (cached per path and modification time). Stays inside ``towns``."""
+    path = Path(path)
+    return _read(str(path.resolve()), path.stat().st_mtime)
+
+
+@dataclass(frozen=True)
+class NetStats:
+    extent_x_m: float
+    extent_y_m: float
+    intersections: int
+    signalised: int
+    driving_lanes: int
+    lane_km: float
+    max_lanes_per_direction: int
+    crossings: int
+    roundabouts: int
+    stop_junctions: int
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def net_stats(path: Path) -> NetStats:
+    net = read_net(path)
+    xmin, ymin, xmax, ymax = net.getBoundary()
+    lanes, lane_m, max_lanes, crossings = 0, 0.0, 0, 0
+    neighbours: dict[str, set[str]] = {}
+    for e in net.getEdges(withInternal=True):
+        if e.getFunction() == "crossing":
+            crossings += 1
+        if e.getFunction() != "":
+            continue
+        driving = [ln for ln in e.getLanes() if ln.allows("passenger")]
+        if not driving:
+            continue
+        lanes += len(driving)
+        lane_m += sum(ln.getLength() for ln in driving)
+        max_lanes = max(max_lanes, len(driving))
+        a, b = e.getFromNode().getID(), e.getToNode().getID()
+        if a != b:
+            neighbours.setdefault(a, set()).add(b)
+            neighbours.setdefault(b, set()).add(a)
+    stops = sum(1 for n in net.getNodes() if n.getType() in ("allway_stop", "priority_stop"))
+    return NetStats(
+        extent_x_m=round(xmax - xmin, 1), extent_y_m=round(ymax - ymin, 1),
+        intersections=sum(1 for v in neighbours.values() if len(v) >= 3),
+        signalised=len(net.getTrafficLights()), driving_lanes=lanes, lane_km=round(lane_m / 1000.0, 2),
+        max_lanes_per_direction=max_lanes, crossings=crossings, roundabouts=len(net.getRoundabouts()),
+        stop_junctions=stops)
+
+
+def edge_ids(path: Path) -> frozenset[str]:
+    """Ids of the normal (non-internal) edges."""
+    return frozenset(e.getID() for e in read_net(path).getEdges(withInternal=False))
+
+
+def boundary(path: Path) -> tuple[float, float, float, float]:
+    """(xmin, ymin, xmax, ymax) of the network, world frame, metres."""
+    return tuple(read_net(path).getBoundary())
+
+
+@dataclass(frozen=True)
+class EdgeInfo:
+    """A normal edge as the demand generator needs it (world frame, metres)."""
+
+    id: str
+    src: str
+    dst: str
+    length_m: float
+    speed_mps: float
+    driving_lanes: int
+    allows_bicycle: bool
+    has_sidewalk: bool
+    start_xy: tuple[float, float]
+    kind: str  # the plain-XML type: street, arterial, highway, ramp, roundabout, rural ('' if unknown)
+
+
+def edge_infos(path: Path) -> tuple[EdgeInfo, ...]:
+    out = []
+    for e in read_net(path).getEdges(withInternal=False):
+        lanes = e.getLanes()
+        driving = [ln for ln in lanes if ln.allows("passenger")]
+        out.append(EdgeInfo(e.getID(), e.getFromNode().getID(), e.getToNode().getID(), e.getLength(),
+                            e.getSpeed(), len(driving), any(ln.allows("bicycle") for ln in lanes),
+                            any(ln.allows("pedestrian") and not ln.allows("passenger") for ln in lanes),
+                            tuple(lanes[0].getShape()[0][:2]), e.getType() or ""))
+    return tuple(sorted(out, key=lambda x: x.id))
+
+
+def shortest_path(path: Path, src: str, dst: str, vclass: str = "passenger") -> tuple[tuple[str, ...], float] | None:
+    """Edge ids and length (m) of the shortest route for ``vclass``, or None if unreachable."""
+    net = read_net(path)
+    edges, _cost = net.getShortestPath(net.getEdge(src), net.getEdge(dst), vClass=vclass)
+    if not edges:
+        return None
+    return tuple(e.getID() for e in edges), float(sum(e.getLength() for e in edges))
+
+
+def node_ids(path: Path) -> frozenset[str]:
+    return frozenset(n.getID() for n in read_net(path).getNodes())
+
+
+def first_gap(path: Path, edges: tuple[str, ...], vclass: str = "passenger") -> int | None:
+    """Index i of the first pair (edges[i], edges[i+1]) with no connection for ``vclass``; None if connected."""
+    net = read_net(path)
+    for i, (a, b) in enumerate(zip(edges, edges[1:])):
+        outgoing = net.getEdge(a).getAllowedOutgoing(vclass)
+        if net.getEdge(b) not in outgoing:
+            return i
+    return None
