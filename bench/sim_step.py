@@ -66,44 +66,55 @@ def bare_run(world: World, seed: int, steps: int, replay: list | None, states: l
     return elapsed, *counts
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=1000)
-    args = ap.parse_args()
-    sc = loads_scenario(SCENARIO, "bench/sim_step.py")
-    tmp = tempfile.TemporaryDirectory(prefix="bench-sim-step-")
-    world = World(sc, work_dir=Path(tmp.name))  # its route file outlives world.close() for the bare runs
+def world_run(sc, work_dir: Path, steps: int):
+    """Time World.step with a lane follower; returns seconds, the ego's front poses, states, counts."""
+    world = World(sc, work_dir=work_dir)  # its route file outlives world.close() for the bare runs
     st = world.start()
     driver = LaneFollower(world.route_path)
     half = world.params.length_m / 2
-    poses = []
 
     def front(s) -> tuple[float, float, float]:
         e = s.ego
         return e.x_m + half * math.cos(e.yaw_rad), e.y_m + half * math.sin(e.yaw_rad), _sumo_angle(e.yaw_rad)
 
-    poses.append(front(st))
-    states = []
-    world_s, actors = 0.0, 0
-    for _ in range(args.steps):
+    poses, states, elapsed, actors = [front(st)], [], 0.0, 0
+    for _ in range(steps):
         states.append(st)
         control = driver.act(st)
         t0 = time.perf_counter()
         st = world.step(control)
-        world_s += time.perf_counter() - t0
+        elapsed += time.perf_counter() - t0
         actors += len(st.actors)
         poses.append(front(st))
     counts = libsumo.vehicle.getIDCount(), libsumo.person.getIDCount()
     world.close()
-    replay_s, *replay_counts = bare_run(world, sc.seed, args.steps, poses, states)
-    own_s, *own_counts = bare_run(world, sc.seed, args.steps, None)
-    print(f"{args.steps} steps; vehicles/persons at the end: World {counts}, replay {tuple(replay_counts)}, "
-          f"SUMO-driven ego {tuple(own_counts)}; {actors / args.steps:.1f} actors within 50 m per step; "
-          f"ego drove {driver.s_m:.0f} m")
-    print(f"bare libsumo, SUMO-driven ego: {own_s:.3f} s ({1000 * own_s / args.steps:.2f} ms/step)")
-    print(f"bare libsumo, replayed ego:    {replay_s:.3f} s ({1000 * replay_s / args.steps:.2f} ms/step)")
-    print(f"World.step:                    {world_s:.3f} s ({1000 * world_s / args.steps:.2f} ms/step)")
-    print(f"ratio={world_s / replay_s:.2f}")
+    return world, elapsed, poses, states, counts, actors / steps, driver.s_m
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each kind; the fastest of each counts")
+    args = ap.parse_args()
+    sc = loads_scenario(SCENARIO, "bench/sim_step.py")
+    times = {"world": [], "replay": [], "own": []}
+    with tempfile.TemporaryDirectory(prefix="bench-sim-step-") as tmp:
+        for _ in range(args.repeat):
+            world, world_s, poses, states, counts, actors, driven = world_run(sc, Path(tmp), args.steps)
+            replay_s, *replay_counts = bare_run(world, sc.seed, args.steps, poses, states)
+            own_s, *own_counts = bare_run(world, sc.seed, args.steps, None)
+            times["world"].append(world_s)
+            times["replay"].append(replay_s)
+            times["own"].append(own_s)
+    best = {k: min(v) for k, v in times.items()}
+    print(f"{args.steps} steps x {args.repeat} runs each; vehicles/persons at the end: World {counts}, "
+          f"replay {tuple(replay_counts)}, SUMO-driven ego {tuple(own_counts)}; {actors:.1f} actors within 50 m "
+          f"per step; ego drove {driven:.0f} m")
+    for key, label in (("own", "bare libsumo, SUMO-driven ego"), ("replay", "bare libsumo, replayed ego"),
+                       ("world", "World.step")):
+        runs = " ".join(f"{t:.3f}" for t in times[key])
+        print(f"{label + ':':<31}{best[key]:.3f} s best ({1000 * best[key] / args.steps:.2f} ms/step; runs {runs})")
+    print(f"ratio={best['world'] / best['replay']:.2f}")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from shapely.geometry import LineString, Polygon as SPolygon
 
 from sumo_scenarios.demand import EGO_TYPE, Demand, write_demand
 from sumo_scenarios.ego import Control, EgoMotion, EgoParams, bicycle_step
-from sumo_scenarios.geometry import Bitmap, box_corners, boxes_overlap
+from sumo_scenarios.geometry import Bitmap, box_corners, box_points, boxes_overlap
 from sumo_scenarios.scenario import (BlockedLane, CutIn, LeaderBrake, RedLightRunner, Scenario, ScenarioError,
                                      SuddenCrossing)
 from towns import TownFiles, netfile, resolve_net
@@ -38,10 +38,13 @@ import libsumo  # noqa: E402  (this is the one module that imports it)
 DT_S = 0.1
 STEPS_PER_S = 10  # time_s = step / STEPS_PER_S, exact in decimal
 EGO_ID = "ego"
+LIGHT_RANGE_M = 150.0  # lights further ahead on the route are not reported
 MAP_TOLERANCE_M = 1.5  # SUMO's mapped ego position may differ this much from ours before it is re-mapped freely
 ROUTE_STEP_M = 1.0  # spacing of the route centreline's points (the leaderboard's 1 m)
 PEDESTRIAN_BOX_M = (0.5, 0.6)  # length, width of a walking person's footprint
-_V = dict(pos=0x42, angle=0x43, speed=0x40, length=0x44, width=0x4D, vclass=0x49)
+_V = dict(pos=0x42, angle=0x43, speed=0x40, length=0x44, width=0x4D, vclass=0x49, road=0x50, lane=0x52,
+          lane_pos=0x56, route_index=0x69, edges=0x54)
+_EGO_VARS = [_V[k] for k in ("pos", "road", "lane", "lane_pos", "route_index", "edges")]
 
 
 class WorldError(RuntimeError):
@@ -112,7 +115,7 @@ class WorldState:
     time_s: float
     ego: EgoState
     actors: tuple[Actor, ...]  # within actor_radius_m of the ego, nearest first
-    lights: tuple[TrafficLight, ...]  # next lights on the ego's route, nearest first
+    lights: tuple[TrafficLight, ...]  # next lights on the ego's route within 150 m, nearest first
     collisions: tuple[Collision, ...]  # contacts that began this step
     lights_passed: tuple[LightPassed, ...]  # stop lines crossed this step (red ones are infractions)
     events: tuple[EventFired, ...]  # scenario events that fired this step
@@ -244,7 +247,7 @@ class World:
         self._was_on_road = True
         self._next_tls: tuple | None = None
         self._pending: dict[str, callable] = {}
-        self._on_route, self._front, self._edge = True, (0.0, 0.0), ""
+        self._on_route, self._front, self._sub = True, (0.0, 0.0), {}
         self._crossers: list[_Crosser] = []
         self._n_jaywalkers = 0
         self._fired: list[EventFired] = []
@@ -252,16 +255,18 @@ class World:
         self._jaywalk_times = sorted(self.rng.uniform(2.0, max(3.0, 0.9 * self.scenario.duration_s))
                                      for _ in range(self.scenario.pedestrians.jaywalkers))
         self._walk_edges = [e for e in netfile.edge_infos(self.files.net) if e.has_sidewalk and e.length_m > 25]
-        self._place_ego()
-        libsumo.simulationStep()
-        self.step_index = 0
-        for ev in self._events:
-            ev.setup(self)
+        libsumo.vehicle.subscribe(EGO_ID, _EGO_VARS)  # one call per step for all of the ego's SUMO state
         libsumo.vehicle.subscribeContext(EGO_ID, libsumo.CMD_GET_VEHICLE_VARIABLE, self.actor_radius_m,
                                          [_V["pos"], _V["angle"], _V["speed"], _V["length"], _V["width"],
                                           _V["vclass"]])
         libsumo.vehicle.subscribeContext(EGO_ID, libsumo.CMD_GET_PERSON_VARIABLE, self.actor_radius_m,
                                          [_V["pos"], _V["angle"], _V["speed"]])
+        self._place_ego()
+        libsumo.simulationStep()
+        self.step_index = 0
+        self._sub = libsumo.vehicle.getSubscriptionResults(EGO_ID)
+        for ev in self._events:
+            ev.setup(self)
         return self._observe()
 
     def _route_path(self) -> RoutePath:
@@ -331,6 +336,7 @@ class World:
         except libsumo.TraCIException as exc:
             raise WorldError(f"SUMO step {self.step_index} failed: {exc}") from None
         self.step_index += 1
+        self._sub = libsumo.vehicle.getSubscriptionResults(EGO_ID)
         self.traffic.top_up()
         self._sync_route()
         t = self.step_index * DT_S
@@ -357,65 +363,78 @@ class World:
 
     def _sync_route(self) -> None:
         """Keep the ego's SUMO route equal to where it actually goes."""
-        sx, sy = libsumo.vehicle.getPosition(EGO_ID)
-        edge = self._edge = libsumo.vehicle.getRoadID(EGO_ID)
+        sx, sy = self._sub[_V["pos"]]
+        edge = self._sub[_V["road"]]
         mapped_ok = math.hypot(sx - self._front[0], sy - self._front[1]) < MAP_TOLERANCE_M
         was_free = not self._on_route
         self._on_route = mapped_ok and bool(edge)
         if not was_free or not edge or edge.startswith(":"):
             return
-        if edge not in libsumo.vehicle.getRoute(EGO_ID):
+        if edge not in self._sub[_V["edges"]]:
             found = libsumo.simulation.findRoute(edge, self.route[-1], vType=EGO_TYPE)
             try:
                 libsumo.vehicle.setRoute(EGO_ID, list(found.edges) if found.edges else [edge])
             except libsumo.TraCIException:
-                pass  # SUMO's own idea of the current edge lags ours; the next step tries again
+                return  # SUMO's own idea of the current edge lags ours; the next step tries again
+            self._sub = {**self._sub, _V["edges"]: libsumo.vehicle.getRoute(EGO_ID),
+                         _V["route_index"]: libsumo.vehicle.getRouteIndex(EGO_ID)}
 
     def _observe(self) -> WorldState:
         m, p = self.motion, self.params
-        ego_box = box_corners(m.x_m, m.y_m, m.yaw_rad, p.length_m, p.width_m)  # (4, 2)
+        corners = box_points(m.x_m, m.y_m, m.yaw_rad, p.length_m, p.width_m)
         on_road = self._drivable.contains(m.x_m, m.y_m)
-        box_inside = on_road and all(self._drivable.contains(x, y) for x, y in ego_box.tolist())
+        box_inside = on_road and self._drivable.contains_all(corners)
         actors = self._actors()
         contacts: dict[str, Collision] = {}
         for c in libsumo.simulation.getCollisions():
             if EGO_ID in (c.collider, c.victim):
                 other = c.victim if c.collider == EGO_ID else c.collider
-                kind = "pedestrian" if "person" in (c.victimType + c.colliderType).lower() or other.startswith(
-                    ("ped", "jay", "cross_p")) else "vehicle"
-                contacts[other] = Collision(other, kind, "sumo")
+                contacts[other] = Collision(other, self._kind_of(other), "sumo")
+        ego_box = None
         for a in actors:
             if a.id in contacts or math.hypot(a.x_m - m.x_m, a.y_m - m.y_m) > 8.0:
                 continue
+            if ego_box is None:
+                ego_box = np.array(corners)  # (4, 2)
             if boxes_overlap(ego_box, box_corners(a.x_m, a.y_m, a.yaw_rad, a.length_m, a.width_m)):
                 contacts[a.id] = Collision(a.id, a.kind, "box")
         if not box_inside:
             contacts["road_edge"] = Collision("road_edge", "static", "road_edge")
         if self._buildings is not None and not box_inside:  # buildings stand off the drivable area
-            for i in self._buildings.query(SPolygon(ego_box), predicate="intersects"):
+            for i in self._buildings.query(SPolygon(corners), predicate="intersects"):
                 bid = self._building_ids[int(i)]
                 contacts[bid] = Collision(bid, "static", "building")
         new = tuple(c for k, c in contacts.items() if k not in self._contacts)
         self._contacts = set(contacts)
         lights = []
         passed = []
+        sub = self._sub
         for tls_id, link, dist, state in libsumo.vehicle.getNextTLS(EGO_ID):
+            if dist > LIGHT_RANGE_M:
+                break
             lights.append(TrafficLight(tls_id, _LIGHT.get(state, "off"), float(dist)))
         head = (lights[0].tls_id, lights[0].distance_m, lights[0].state) if lights else None
         prev = self._next_tls
         if prev is not None and prev[1] < 10.0 and (head is None or head[0] != prev[0] or head[1] > prev[1] + 1.0):
             passed.append(LightPassed(prev[0], prev[2]))
         self._next_tls = head
-        edge, lane = libsumo.vehicle.getRoadID(EGO_ID), libsumo.vehicle.getLaneIndex(EGO_ID)
-        self._edge = edge
+        edge, lane = sub[_V["road"]], sub[_V["lane"]]
         if lane < 0 or not on_road:  # off the drivable area: no lane to report (SUMO may map it to a sidewalk)
             edge, lane = "", -1
         ego = EgoState(m.x_m, m.y_m, m.yaw_rad, m.speed_mps, m.accel_mps2, m.steer_rad, p.length_m, p.width_m,
-                       edge, lane, libsumo.vehicle.getLanePosition(EGO_ID) if edge else 0.0, on_road)
+                       edge, lane, sub[_V["lane_pos"]] if edge else 0.0, on_road)
         fired, self._fired = tuple(self._fired), []
         return WorldState(self.step_index, self.step_index / STEPS_PER_S, ego, actors, tuple(lights), new,
-                          tuple(passed), fired, tuple(libsumo.vehicle.getRoute(EGO_ID)[
-                              max(0, libsumo.vehicle.getRouteIndex(EGO_ID)):]))
+                          tuple(passed), fired, tuple(sub[_V["edges"]][max(0, sub[_V["route_index"]]):]))
+
+    @staticmethod
+    def _kind_of(actor_id: str) -> str:
+        if actor_id in libsumo.person.getIDList():
+            return "pedestrian"
+        try:
+            return _kind(libsumo.vehicle.getVehicleClass(actor_id))
+        except libsumo.TraCIException:
+            return "vehicle"
 
     def _actors(self) -> tuple[Actor, ...]:
         m = self.motion

@@ -170,3 +170,42 @@ def test_route_path_is_one_metre_centreline():
         steps = np.diff(path.s_m)
         assert np.all(steps <= 1.0 + 1e-9) and path.length_m > 150.0
         assert path.edges == ("c00_b1", "b1_b2", "b2_bw")
+
+
+def test_sumo_route_follows_where_the_ego_actually_drives():
+    """Routed straight on at Town01's T-junction b1, the ego turns left instead."""
+    from langauto.demo import LaneFollower
+
+    quiet = BUSY.format(seed=8).replace("vehicles = 40", "vehicles = 0").replace("count = 30", "count = 0")
+    with World(loads_scenario(quiet), route=("c00_b1", "b1_m2")) as world:
+        world.start()
+        left_turn = world.route_path
+    with World(loads_scenario(quiet)) as world:  # the scenario's own route: c00_b1, b1_b2, b2_bw
+        st = world.start()
+        driver = LaneFollower(left_turn)
+        for _ in range(400):
+            st = world.step(driver.act(st))
+            if st.ego.edge_id == "b1_m2" and st.ego.lane_pos_m > 20.0:
+                break
+        assert st.ego.edge_id == "b1_m2" and st.ego.on_road
+        assert st.route_edges[0] == "b1_m2"
+
+
+def test_running_down_a_pedestrian_is_a_pedestrian_collision(library):
+    sc = load_scenario(library / "pedestrian_crossing.toml")
+    sc = sc.replace(traffic=sc.traffic.__class__(vehicles=0), pedestrians=sc.pedestrians.__class__(count=0))
+    from langauto.demo import LaneFollower
+
+    with World(sc) as world:
+        st = world.start()
+        driver = LaneFollower(world.route_path)
+        hits = []
+        for _ in range(400):
+            c = driver.act(st)
+            if any(a.id == "cross_p0" for a in st.actors):  # once the pedestrian is out: no braking
+                c = Control(steer=c.steer, throttle=0.5)
+            st = world.step(c)
+            hits += [h for h in st.collisions if h.other_id == "cross_p0"]
+            if hits:
+                break
+        assert hits and hits[0].other_kind == "pedestrian"
