@@ -22,7 +22,7 @@ import libsumo  # the bare baseline talks to libsumo directly, on purpose
 
 from langauto.demo import LaneFollower
 from sumo_scenarios import loads_scenario
-from sumo_scenarios.sim import EGO_ID, Traffic, World, _sumo_angle
+from sumo_scenarios.sim import EGO_ID, Traffic, World, sumo_angle
 
 SCENARIO = """
 town = "Town05"
@@ -75,7 +75,7 @@ def world_run(sc, work_dir: Path, steps: int):
 
     def front(s) -> tuple[float, float, float]:
         e = s.ego
-        return e.x_m + half * math.cos(e.yaw_rad), e.y_m + half * math.sin(e.yaw_rad), _sumo_angle(e.yaw_rad)
+        return e.x_m + half * math.cos(e.yaw_rad), e.y_m + half * math.sin(e.yaw_rad), sumo_angle(e.yaw_rad)
 
     poses, states, elapsed, actors = [front(st)], [], 0.0, 0
     for _ in range(steps):

@@ -7,7 +7,7 @@ lane after the west on-ramp; two interchanges with ramps join it to the town gri
 
 import numpy as np
 
-from towns.highway import carriageway, offset, point_at, arc_length, ramp
+from towns.highway import arc_length, carriageway, offset, ramp
 from towns.spec import CITY_MPS, NetSpec
 
 A_M, B_M = 440.0, 340.0  # half-extent of the figure of eight
@@ -28,7 +28,7 @@ def build() -> NetSpec:
     back = offset(centre[::-1].copy(), HALF_GAP_M, closed=True)  # carriageway B, travels against t
     # interchanges: west of the town and north of it; terminals sit inside the lobe
     terminals = {"west": (-415.0, 0.0), "north": (-320.0, 245.0)}
-    st_a, st_b, ramps = {}, {}, []
+    st_a, st_b = {}, {}
     for name, txy in terminals.items():
         sa, sb = _closest_s(fwd, txy), _closest_s(back, txy)
         st_a[f"{name}_a_off"], st_a[f"{name}_a_on"] = sa - 170.0, sa + 170.0
@@ -39,7 +39,6 @@ def build() -> NetSpec:
     town = {}
     for i, x in enumerate(TOWN_XS):
         for j, y in enumerate(TOWN_YS):
-            border = i in (0, len(TOWN_XS) - 1) or j in (0, len(TOWN_YS) - 1)
             corner = i in (0, len(TOWN_XS) - 1) and j in (0, len(TOWN_YS) - 1)
             town[i, j] = s.node(f"t{i}{j}", x, y, "priority" if corner else tl)
     street = dict(lanes=1, speed_mps=CITY_MPS, sidewalk_m=2.0)

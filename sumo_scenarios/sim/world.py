@@ -17,151 +17,34 @@ import math
 import random
 import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import libsumo
 import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon as SPolygon
 
-from sumo_scenarios.demand import EGO_TYPE, Demand, write_demand
+from sumo_scenarios.demand import EGO_TYPE, write_demand
 from sumo_scenarios.ego import Control, EgoMotion, EgoParams, bicycle_step
 from sumo_scenarios.geometry import Bitmap, box_corners, box_points, boxes_overlap
-from sumo_scenarios.scenario import (BlockedLane, CutIn, LeaderBrake, RedLightRunner, Scenario, ScenarioError,
-                                     SuddenCrossing)
+from sumo_scenarios.scenario import Scenario, ScenarioError
+from sumo_scenarios.sim.common import (DT_S, EGO_ID, LIGHT_RANGE_M, LIGHT_STATES, MAP_TOLERANCE_M, PEDESTRIAN_BOX_M,
+                                       ROUTE_STEP_M, STEPS_PER_S, VAR, actor_kind, point_on, sumo_angle, yaw_of)
+from sumo_scenarios.sim.events import make_event
+from sumo_scenarios.sim.state import (Actor, Collision, EgoState, EventFired, LightPassed, RoutePath, TrafficLight,
+                                      WorldState)
+from sumo_scenarios.sim.traffic import Traffic
 from towns import TownFiles, netfile, resolve_net
-from towns.compile import sumo_home
 
-sumo_home()  # SUMO_HOME from the eclipse-sumo wheel, before libsumo loads
-import libsumo  # noqa: E402  (this is the one module that imports it)
-
-DT_S = 0.1
-STEPS_PER_S = 10  # time_s = step / STEPS_PER_S, exact in decimal
-EGO_ID = "ego"
-LIGHT_RANGE_M = 150.0  # lights further ahead on the route are not reported
-MAP_TOLERANCE_M = 1.5  # SUMO's mapped ego position may differ this much from ours before it is re-mapped freely
-ROUTE_STEP_M = 1.0  # spacing of the route centreline's points (the leaderboard's 1 m)
-PEDESTRIAN_BOX_M = (0.5, 0.6)  # length, width of a walking person's footprint
-_V = dict(pos=0x42, angle=0x43, speed=0x40, length=0x44, width=0x4D, vclass=0x49, road=0x50, lane=0x52,
-          lane_pos=0x56, route_index=0x69, edges=0x54)
-_EGO_VARS = [_V[k] for k in ("pos", "road", "lane", "lane_pos", "route_index", "edges")]
+_EGO_VARS = [VAR[k] for k in ("pos", "road", "lane", "lane_pos", "route_index", "edges")]
+_OPEN: list["World"] = []
+_DRIVABLE_CACHE: dict[str, Bitmap] = {}
 
 
 class WorldError(RuntimeError):
     """The simulation could not start or step (bad route, SUMO error)."""
-
-
-# ------------------------------------------------------------------ what the world hands out
-@dataclass(frozen=True)
-class EgoState:
-    x_m: float  # box centre
-    y_m: float
-    yaw_rad: float
-    speed_mps: float
-    accel_mps2: float
-    steer_rad: float  # front wheel angle, + left
-    length_m: float
-    width_m: float
-    edge_id: str  # SUMO's edge under the ego ('' when off the drivable area; ':...' inside a junction)
-    lane_index: int
-    lane_pos_m: float
-    on_road: bool  # centre inside the drivable area (lanes + junctions)
-
-
-@dataclass(frozen=True)
-class Actor:
-    id: str
-    kind: str  # vehicle | cyclist | pedestrian
-    x_m: float  # box centre
-    y_m: float
-    yaw_rad: float
-    speed_mps: float
-    length_m: float
-    width_m: float
-
-
-@dataclass(frozen=True)
-class TrafficLight:
-    tls_id: str
-    state: str  # red | yellow | green | off
-    distance_m: float  # from the ego's front to the stop line
-
-
-@dataclass(frozen=True)
-class Collision:
-    other_id: str
-    other_kind: str  # vehicle | cyclist | pedestrian | static
-    source: str  # sumo | box | road_edge | building
-
-
-@dataclass(frozen=True)
-class LightPassed:
-    tls_id: str
-    state: str  # the state when the ego crossed the stop line
-
-
-@dataclass(frozen=True)
-class EventFired:
-    kind: str  # the scenario event kind
-    index: int  # position in scenario.events (-1: jaywalker)
-    actor_id: str
-    x_m: float
-    y_m: float
-
-
-@dataclass(frozen=True)
-class WorldState:
-    step: int
-    time_s: float
-    ego: EgoState
-    actors: tuple[Actor, ...]  # within actor_radius_m of the ego, nearest first
-    lights: tuple[TrafficLight, ...]  # next lights on the ego's route within 150 m, nearest first
-    collisions: tuple[Collision, ...]  # contacts that began this step
-    lights_passed: tuple[LightPassed, ...]  # stop lines crossed this step (red ones are infractions)
-    events: tuple[EventFired, ...]  # scenario events that fired this step
-    route_edges: tuple[str, ...]  # the ego's SUMO route from its current edge on
-
-    @property
-    def red_lights_crossed(self) -> tuple[LightPassed, ...]:
-        return tuple(lp for lp in self.lights_passed if lp.state == "red")
-
-
-@dataclass(frozen=True)
-class RoutePath:
-    """Centreline of the ego's route through lanes and junctions: (N, 2) points about 1 m apart, arc length (N,)."""
-
-    xy: np.ndarray
-    s_m: np.ndarray
-    edges: tuple[str, ...]
-
-    @property
-    def length_m(self) -> float:
-        return float(self.s_m[-1])
-
-    def pose_at(self, s_m: float) -> tuple[float, float, float]:
-        s = min(max(s_m, 0.0), self.length_m)
-        x, y = np.interp(s, self.s_m, self.xy[:, 0]), np.interp(s, self.s_m, self.xy[:, 1])
-        i = int(np.clip(np.searchsorted(self.s_m, s), 1, len(self.s_m) - 1))
-        d = self.xy[i] - self.xy[i - 1]
-        return float(x), float(y), math.atan2(d[1], d[0])
-
-
-_LIGHT = {"r": "red", "R": "red", "y": "yellow", "Y": "yellow", "g": "green", "G": "green"}
-_OPEN: list["World"] = []
-_DRIVABLE_CACHE: dict[str, object] = {}
-
-
-def _kind(vclass: str) -> str:
-    return "cyclist" if vclass == "bicycle" else "vehicle"
-
-
-def _sumo_angle(yaw_rad: float) -> float:
-    """Our yaw (ccw from +x, rad) -> SUMO's heading (degrees clockwise from north)."""
-    return (90.0 - math.degrees(yaw_rad)) % 360.0
-
-
-def _yaw(sumo_deg: float) -> float:
-    return math.radians(90.0 - sumo_deg)
 
 
 class World:
@@ -242,25 +125,23 @@ class World:
         self.motion = EgoMotion(x, y, yaw, self.scenario.ego.start_speed_mps)
         self._drivable = self._drivable_area()
         self._buildings, self._building_ids = self._building_tree()
-        self.step_index = 0
         self._contacts: set[str] = set()
-        self._was_on_road = True
         self._next_tls: tuple | None = None
-        self._pending: dict[str, callable] = {}
+        self._pending: dict[str, Callable[[str], None]] = {}
         self._on_route, self._front, self._sub = True, (0.0, 0.0), {}
         self._crossers: list[_Crosser] = []
         self._n_jaywalkers = 0
         self._fired: list[EventFired] = []
-        self._events = [_make_event(i, ev) for i, ev in enumerate(self.scenario.events)]
+        self._events = [make_event(i, ev) for i, ev in enumerate(self.scenario.events)]
         self._jaywalk_times = sorted(self.rng.uniform(2.0, max(3.0, 0.9 * self.scenario.duration_s))
                                      for _ in range(self.scenario.pedestrians.jaywalkers))
         self._walk_edges = [e for e in netfile.edge_infos(self.files.net) if e.has_sidewalk and e.length_m > 25]
         libsumo.vehicle.subscribe(EGO_ID, _EGO_VARS)  # one call per step for all of the ego's SUMO state
         libsumo.vehicle.subscribeContext(EGO_ID, libsumo.CMD_GET_VEHICLE_VARIABLE, self.actor_radius_m,
-                                         [_V["pos"], _V["angle"], _V["speed"], _V["length"], _V["width"],
-                                          _V["vclass"]])
+                                         [VAR["pos"], VAR["angle"], VAR["speed"], VAR["length"], VAR["width"],
+                                          VAR["vclass"]])
         libsumo.vehicle.subscribeContext(EGO_ID, libsumo.CMD_GET_PERSON_VARIABLE, self.actor_radius_m,
-                                         [_V["pos"], _V["angle"], _V["speed"]])
+                                         [VAR["pos"], VAR["angle"], VAR["speed"]])
         self._place_ego()
         libsumo.simulationStep()
         self.step_index = 0
@@ -358,26 +239,26 @@ class World:
         """
         m, half = self.motion, self.params.length_m / 2
         fx, fy = m.x_m + half * math.cos(m.yaw_rad), m.y_m + half * math.sin(m.yaw_rad)  # SUMO: front bumper
-        libsumo.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, _sumo_angle(m.yaw_rad), keepRoute=1 if self._on_route else 2)
+        libsumo.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, sumo_angle(m.yaw_rad), keepRoute=1 if self._on_route else 2)
         self._front = (fx, fy)
 
     def _sync_route(self) -> None:
         """Keep the ego's SUMO route equal to where it actually goes."""
-        sx, sy = self._sub[_V["pos"]]
-        edge = self._sub[_V["road"]]
+        sx, sy = self._sub[VAR["pos"]]
+        edge = self._sub[VAR["road"]]
         mapped_ok = math.hypot(sx - self._front[0], sy - self._front[1]) < MAP_TOLERANCE_M
         was_free = not self._on_route
         self._on_route = mapped_ok and bool(edge)
         if not was_free or not edge or edge.startswith(":"):
             return
-        if edge not in self._sub[_V["edges"]]:
+        if edge not in self._sub[VAR["edges"]]:
             found = libsumo.simulation.findRoute(edge, self.route[-1], vType=EGO_TYPE)
             try:
                 libsumo.vehicle.setRoute(EGO_ID, list(found.edges) if found.edges else [edge])
             except libsumo.TraCIException:
                 return  # SUMO's own idea of the current edge lags ours; the next step tries again
-            self._sub = {**self._sub, _V["edges"]: libsumo.vehicle.getRoute(EGO_ID),
-                         _V["route_index"]: libsumo.vehicle.getRouteIndex(EGO_ID)}
+            self._sub = {**self._sub, VAR["edges"]: libsumo.vehicle.getRoute(EGO_ID),
+                         VAR["route_index"]: libsumo.vehicle.getRouteIndex(EGO_ID)}
 
     def _observe(self) -> WorldState:
         m, p = self.motion, self.params
@@ -412,27 +293,27 @@ class World:
         for tls_id, link, dist, state in libsumo.vehicle.getNextTLS(EGO_ID):
             if dist > LIGHT_RANGE_M:
                 break
-            lights.append(TrafficLight(tls_id, _LIGHT.get(state, "off"), float(dist)))
+            lights.append(TrafficLight(tls_id, LIGHT_STATES.get(state, "off"), float(dist)))
         head = (lights[0].tls_id, lights[0].distance_m, lights[0].state) if lights else None
         prev = self._next_tls
         if prev is not None and prev[1] < 10.0 and (head is None or head[0] != prev[0] or head[1] > prev[1] + 1.0):
             passed.append(LightPassed(prev[0], prev[2]))
         self._next_tls = head
-        edge, lane = sub[_V["road"]], sub[_V["lane"]]
+        edge, lane = sub[VAR["road"]], sub[VAR["lane"]]
         if lane < 0 or not on_road:  # off the drivable area: no lane to report (SUMO may map it to a sidewalk)
             edge, lane = "", -1
         ego = EgoState(m.x_m, m.y_m, m.yaw_rad, m.speed_mps, m.accel_mps2, m.steer_rad, p.length_m, p.width_m,
-                       edge, lane, sub[_V["lane_pos"]] if edge else 0.0, on_road)
+                       edge, lane, sub[VAR["lane_pos"]] if edge else 0.0, on_road)
         fired, self._fired = tuple(self._fired), []
         return WorldState(self.step_index, self.step_index / STEPS_PER_S, ego, actors, tuple(lights), new,
-                          tuple(passed), fired, tuple(sub[_V["edges"]][max(0, sub[_V["route_index"]]):]))
+                          tuple(passed), fired, tuple(sub[VAR["edges"]][max(0, sub[VAR["route_index"]]):]))
 
     @staticmethod
     def _kind_of(actor_id: str) -> str:
         if actor_id in libsumo.person.getIDList():
             return "pedestrian"
         try:
-            return _kind(libsumo.vehicle.getVehicleClass(actor_id))
+            return actor_kind(libsumo.vehicle.getVehicleClass(actor_id))
         except libsumo.TraCIException:
             return "vehicle"
 
@@ -443,16 +324,16 @@ class World:
         for aid, v in libsumo.vehicle.getContextSubscriptionResults(EGO_ID).items():
             if aid == EGO_ID:
                 continue
-            if _V["pos"] not in v:  # libsumo also reports the person type's own variables
+            if VAR["pos"] not in v:  # libsumo also reports the person type's own variables
                 continue
-            if _V["vclass"] in v:  # a vehicle: SUMO's position is its front bumper
-                yaw, half = _yaw(v[_V["angle"]]), v[_V["length"]] / 2
-                x, y = v[_V["pos"]][0] - half * math.cos(yaw), v[_V["pos"]][1] - half * math.sin(yaw)
-                kind = _kind(v[_V["vclass"]])
+            if VAR["vclass"] in v:  # a vehicle: SUMO's position is its front bumper
+                yaw, half = yaw_of(v[VAR["angle"]]), v[VAR["length"]] / 2
+                x, y = v[VAR["pos"]][0] - half * math.cos(yaw), v[VAR["pos"]][1] - half * math.sin(yaw)
+                kind = actor_kind(v[VAR["vclass"]])
             else:
-                yaw, (x, y), kind = _yaw(v[_V["angle"]]), v[_V["pos"]][:2], "pedestrian"
-            speed = scripted[aid].speed_mps if aid in scripted else v[_V["speed"]]
-            size = (v[_V["length"]], v[_V["width"]]) if kind != "pedestrian" else PEDESTRIAN_BOX_M
+                yaw, (x, y), kind = yaw_of(v[VAR["angle"]]), v[VAR["pos"]][:2], "pedestrian"
+            speed = scripted[aid].speed_mps if aid in scripted else v[VAR["speed"]]
+            size = (v[VAR["length"]], v[VAR["width"]]) if kind != "pedestrian" else PEDESTRIAN_BOX_M
             out.append(Actor(aid, kind, x, y, yaw, speed, *size))
         out.sort(key=lambda a: (a.x_m - m.x_m) ** 2 + (a.y_m - m.y_m) ** 2)
         return tuple(out)
@@ -487,11 +368,11 @@ class World:
             yaw = math.atan2(*(c.end - c.start)[::-1])
             try:
                 if c.kind == "pedestrian":
-                    libsumo.person.moveToXY(c.actor_id, c.edge, xy[0], xy[1], _sumo_angle(yaw), keepRoute=2)
+                    libsumo.person.moveToXY(c.actor_id, c.edge, xy[0], xy[1], sumo_angle(yaw), keepRoute=2)
                 else:
                     half = 0.85
                     libsumo.vehicle.moveToXY(c.actor_id, "", -1, xy[0] + half * math.cos(yaw),
-                                             xy[1] + half * math.sin(yaw), _sumo_angle(yaw), keepRoute=2)
+                                             xy[1] + half * math.sin(yaw), sumo_angle(yaw), keepRoute=2)
             except libsumo.TraCIException:
                 continue  # not inserted yet (the first step) or already gone
             if done < 1.0:
@@ -518,10 +399,14 @@ class World:
         """From 1.5 m beyond the right kerb of ``edge`` at ``pos_m`` to beyond the far side of the road."""
         lanes = [f"{edge}_{k}" for k in range(libsumo.edge.getLaneNumber(edge))]
         width = sum(libsumo.lane.getWidth(ln) for ln in lanes)
-        x, y, yaw = _point_on(libsumo.lane.getShape(lanes[0]), pos_m)
+        x, y, yaw = point_on(libsumo.lane.getShape(lanes[0]), pos_m)
         right = np.array([math.sin(yaw), -math.cos(yaw)])
         start = np.array([x, y]) + right * (libsumo.lane.getWidth(lanes[0]) / 2 + 1.5)
         return start, start - right * (2 * width + 3.0)
+
+    def on_insert(self, vehicle_id: str, action: Callable[[str], None]) -> None:
+        """Run ``action(vehicle_id)`` once SUMO has inserted the vehicle (speed modes need it)."""
+        self._pending[vehicle_id] = action
 
     def fire(self, kind: str, index: int, actor_id: str, x_m: float, y_m: float) -> None:
         self._fired.append(EventFired(kind, index, actor_id, x_m, y_m))
@@ -547,59 +432,6 @@ class World:
         self.close()
 
 
-class Traffic:
-    """Keeps the scenario's background vehicles and pedestrians in the network.
-
-    Each vehicle slot keeps its type; when a vehicle arrives, the slot's next vehicle
-    departs on another route from the pool, and likewise for pedestrians, so the
-    counts hold for the whole run. Draws come from ``rng`` in a fixed order.
-    """
-
-    def __init__(self, demand: Demand, rng: random.Random):
-        self.demand, self.rng = demand, rng
-        self._generation: dict[str, int] = {}
-
-    def populate(self) -> None:
-        for slot, kind in enumerate(self.demand.vehicle_kinds):
-            self._add_vehicle(f"bg{slot}", kind, first=True)
-        for slot in range(self.demand.pedestrians):
-            self._add_person(f"ped{slot}", first=True)
-
-    def top_up(self) -> None:
-        for vid in libsumo.simulation.getArrivedIDList():
-            if vid.startswith("bg"):
-                slot = vid.split(".")[0]
-                self._add_vehicle(slot, self.demand.vehicle_kinds[int(slot[2:])], first=False)
-        for pid in libsumo.simulation.getArrivedPersonIDList():
-            if pid.startswith("ped"):
-                self._add_person(pid.split(".")[0], first=False)
-
-    def _next_id(self, slot: str) -> str:
-        gen = self._generation[slot] = self._generation.get(slot, -1) + 1
-        return f"{slot}.{gen}"
-
-    def _add_vehicle(self, slot: str, kind: str, first: bool) -> None:
-        pool = self.demand.route_pool["bicycle" if kind == "bicycle" else "motor"]
-        libsumo.vehicle.add(self._next_id(slot), self.rng.choice(pool), typeID=kind, depart="now",
-                            departLane="best", departPos="random_free" if first else "base",
-                            departSpeed="avg" if first else "0")
-
-    def _add_person(self, slot: str, first: bool) -> None:
-        edges = self.demand.walk_edges
-        for _ in range(10):
-            a, b = self.rng.choice(edges), self.rng.choice(edges)
-            pos = self.rng.uniform(0.0, libsumo.lane.getLength(f"{a}_0"))
-            if a == b:
-                continue
-            stages = libsumo.simulation.findIntermodalRoute(a, b)
-            if stages and any(st.edges for st in stages):
-                pid = self._next_id(slot)
-                libsumo.person.add(pid, a, pos if first else 0.0)
-                for st in stages:
-                    libsumo.person.appendStage(pid, st)
-                return
-
-
 @dataclass
 class _Crosser:
     actor_id: str
@@ -609,159 +441,3 @@ class _Crosser:
     speed_mps: float
     t0: float
     edge: str
-
-
-def _point_on(shape, pos_m: float) -> tuple[float, float, float]:
-    xy = np.asarray(shape, dtype=float)[:, :2]
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-    pos = min(max(pos_m, 0.0), s[-1])
-    i = int(np.clip(np.searchsorted(s, pos), 1, len(s) - 1))
-    d = xy[i] - xy[i - 1]
-    return float(np.interp(pos, s, xy[:, 0])), float(np.interp(pos, s, xy[:, 1])), math.atan2(d[1], d[0])
-
-
-# ------------------------------------------------------------------ scenario events
-class _Event:
-    def __init__(self, index: int, spec):
-        self.index, self.spec, self.done = index, spec, False
-
-    def setup(self, world: World) -> None:
-        pass
-
-    def tick(self, world: World, t: float) -> None:
-        pass
-
-
-class _SuddenCrossing(_Event):
-    def tick(self, world: World, t: float) -> None:
-        if self.done:
-            return
-        sp: SuddenCrossing = self.spec
-        start, end = world.crossing_line(sp.edge, sp.pos_m)
-        mid = (start + end) / 2
-        m = world.motion
-        if math.hypot(mid[0] - m.x_m, mid[1] - m.y_m) <= sp.trigger_distance_m:
-            self.done = True
-            aid = f"cross_{'p' if sp.actor == 'pedestrian' else 'c'}{self.index}"
-            world.spawn_crosser(aid, sp.actor, start, end, sp.speed_mps, sp.edge)
-            world.fire(sp.kind, self.index, aid, float(start[0]), float(start[1]))
-
-
-class _RedLightRunner(_Event):
-    def tick(self, world: World, t: float) -> None:
-        if self.done:
-            return
-        sp: RedLightRunner = self.spec
-        node = libsumo.edge.getToJunction(sp.edge)
-        jx, jy = libsumo.junction.getPosition(node)
-        m = world.motion
-        if math.hypot(jx - m.x_m, jy - m.y_m) > sp.trigger_distance_m:
-            return
-        self.done = True
-        lane = f"{sp.edge}_{libsumo.edge.getLaneNumber(sp.edge) - 1}"
-        links = libsumo.lane.getLinks(lane) or libsumo.lane.getLinks(f"{sp.edge}_0")
-        nxt = next((lk[0] for lk in links if lk[6] == "s"), links[0][0] if links else None)
-        route = [sp.edge] + ([nxt.rsplit("_", 1)[0]] if nxt else [])
-        aid = f"runner{self.index}"
-        length = libsumo.lane.getLength(lane)
-        libsumo.route.add(f"r_{aid}", route)
-        libsumo.vehicle.add(aid, f"r_{aid}", typeID="scripted_car", depart="now",
-                            departPos=f"{max(0.0, length - sp.speed_mps * 2.5):.1f}", departSpeed=f"{sp.speed_mps:.1f}",
-                            departLane="best")
-
-        def go(vid: str) -> None:
-            libsumo.vehicle.setSpeedMode(vid, 0b00110)  # ignore lights and right of way, keep accel limits
-            libsumo.vehicle.setSpeed(vid, sp.speed_mps)
-
-        world._pending[aid] = go
-        world.fire(sp.kind, self.index, aid, jx, jy)
-
-
-class _LeaderBrake(_Event):
-    def setup(self, world: World) -> None:
-        sp: LeaderBrake = self.spec
-        s_m = sp.gap_m + world.params.length_m
-        idx, pos = 0, s_m
-        while idx < len(world.route) - 1 and pos > libsumo.lane.getLength(f"{world.route[idx]}_0") - 1.0:
-            pos -= libsumo.lane.getLength(f"{world.route[idx]}_0")
-            idx += 1
-        self.aid = f"leader{self.index}"
-        libsumo.route.add(f"r_{self.aid}", list(world.route[idx:]))
-        libsumo.vehicle.add(self.aid, f"r_{self.aid}", typeID="scripted_car", depart="now",
-                            departPos=f"{max(0.0, pos):.1f}", departLane="best")
-        libsumo.vehicle.setMaxSpeed(self.aid, 8.0)
-        self.release_t = None
-
-    def tick(self, world: World, t: float) -> None:
-        sp: LeaderBrake = self.spec
-        if self.aid not in libsumo.vehicle.getIDList():
-            return
-        if not self.done and t >= sp.trigger_time_s:
-            self.done = True
-            libsumo.vehicle.setDecel(self.aid, sp.decel_mps2)
-            libsumo.vehicle.setEmergencyDecel(self.aid, max(sp.decel_mps2, 9.0))
-            libsumo.vehicle.setSpeedMode(self.aid, 0b11110)
-            libsumo.vehicle.setSpeed(self.aid, 0.0)
-            self.release_t = t + 3.0 + libsumo.vehicle.getSpeed(self.aid) / sp.decel_mps2
-            x, y = libsumo.vehicle.getPosition(self.aid)
-            world.fire(sp.kind, self.index, self.aid, x, y)
-        elif self.release_t is not None and t >= self.release_t:
-            self.release_t = None
-            libsumo.vehicle.setSpeed(self.aid, -1)
-
-
-class _BlockedLane(_Event):
-    def setup(self, world: World) -> None:
-        sp: BlockedLane = self.spec
-        aid = f"blocker{self.index}"
-        libsumo.route.add(f"r_{aid}", [sp.edge])
-        libsumo.vehicle.add(aid, f"r_{aid}", typeID="scripted_car", depart="now", departPos=f"{sp.pos_m:.1f}",
-                            departLane=str(sp.lane), departSpeed="0")
-        libsumo.vehicle.setSpeedMode(aid, 0)
-        libsumo.vehicle.setLaneChangeMode(aid, 0)
-        libsumo.vehicle.setSpeed(aid, 0.0)
-        x, y, _ = _point_on(libsumo.lane.getShape(f"{sp.edge}_{sp.lane}"), sp.pos_m)
-        world.fire(sp.kind, self.index, aid, x, y)
-
-
-class _CutIn(_Event):
-    def tick(self, world: World, t: float) -> None:
-        if self.done:
-            return
-        sp: CutIn = self.spec
-        if libsumo.vehicle.getRoadID(EGO_ID) != sp.edge:
-            return
-        n = libsumo.edge.getLaneNumber(sp.edge)
-        ego_lane = libsumo.vehicle.getLaneIndex(EGO_ID)
-        pos = libsumo.vehicle.getLanePosition(EGO_ID)
-        lane_len = libsumo.lane.getLength(f"{sp.edge}_{ego_lane}")
-        if pos < sp.pos_m or pos + sp.ahead_m + 10.0 > lane_len:
-            return
-        others = [k for k in (ego_lane + 1, ego_lane - 1) if 0 <= k < n and (
-            not libsumo.lane.getAllowed(f"{sp.edge}_{k}") or "passenger" in libsumo.lane.getAllowed(f"{sp.edge}_{k}"))]
-        if not others:
-            return
-        other = others[0]
-        self.done = True
-        aid = f"cutin{self.index}"
-        speed = max(world.motion.speed_mps, 4.0)
-        libsumo.route.add(f"r_{aid}", [sp.edge])
-        libsumo.vehicle.add(aid, f"r_{aid}", typeID="scripted_car", depart="now",
-                            departPos=f"{pos + sp.ahead_m:.1f}", departLane=str(other), departSpeed=f"{speed:.1f}")
-
-        def cut(vid: str) -> None:
-            libsumo.vehicle.setLaneChangeMode(vid, 0)
-            libsumo.vehicle.changeLane(vid, ego_lane, 3.0)
-
-        world._pending[aid] = cut
-        x, y = libsumo.vehicle.getPosition(EGO_ID)
-        world.fire(sp.kind, self.index, aid, x, y)
-
-
-_EVENT_TYPES = {"sudden_crossing": _SuddenCrossing, "red_light_runner": _RedLightRunner,
-                "leader_brake": _LeaderBrake, "blocked_lane": _BlockedLane, "cut_in": _CutIn}
-
-
-def _make_event(index: int, spec) -> _Event:
-    return _EVENT_TYPES[spec.kind](index, spec)
-

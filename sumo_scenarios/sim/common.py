@@ -1,0 +1,43 @@
+"""Constants and conversions shared by the libsumo-facing modules of :mod:`sumo_scenarios.sim`."""
+
+from __future__ import annotations
+
+import math
+
+DT_S = 0.1
+STEPS_PER_S = 10  # time_s = step / STEPS_PER_S, exact in decimal
+EGO_ID = "ego"
+LIGHT_RANGE_M = 150.0  # lights further ahead on the route are not reported
+MAP_TOLERANCE_M = 1.5  # SUMO's mapped ego position may differ this much from ours before it is re-mapped freely
+ROUTE_STEP_M = 1.0  # spacing of the route centreline's points (the leaderboard's 1 m)
+PEDESTRIAN_BOX_M = (0.5, 0.6)  # length, width of a walking person's footprint
+# libsumo variable ids used in subscriptions
+VAR = dict(pos=0x42, angle=0x43, speed=0x40, length=0x44, width=0x4D, vclass=0x49, road=0x50, lane=0x52,
+           lane_pos=0x56, route_index=0x69, edges=0x54)
+LIGHT_STATES = {"r": "red", "R": "red", "y": "yellow", "Y": "yellow", "g": "green", "G": "green"}
+
+
+def actor_kind(vclass: str) -> str:
+    return "cyclist" if vclass == "bicycle" else "vehicle"
+
+
+def sumo_angle(yaw_rad: float) -> float:
+    """Our yaw (ccw from +x, rad) -> SUMO's heading (degrees clockwise from north)."""
+    return (90.0 - math.degrees(yaw_rad)) % 360.0
+
+
+def yaw_of(sumo_deg: float) -> float:
+    """SUMO's heading (degrees clockwise from north) -> our yaw (ccw from +x, rad)."""
+    return math.radians(90.0 - sumo_deg)
+
+
+def point_on(shape, pos_m: float) -> tuple[float, float, float]:
+    """(x, y, yaw) at ``pos_m`` along a lane shape [(x, y), ...]."""
+    import numpy as np
+
+    xy = np.asarray(shape, dtype=float)[:, :2]  # (K, 2)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])  # (K,)
+    pos = min(max(pos_m, 0.0), s[-1])
+    i = int(np.clip(np.searchsorted(s, pos), 1, len(s) - 1))
+    d = xy[i] - xy[i - 1]
+    return float(np.interp(pos, s, xy[:, 0])), float(np.interp(pos, s, xy[:, 1])), math.atan2(d[1], d[0])

@@ -1,0 +1,68 @@
+"""Background traffic: keeps the scenario's vehicles and pedestrians in the network."""
+
+from __future__ import annotations
+
+import random
+
+import libsumo
+
+from sumo_scenarios.demand import Demand
+
+
+class Traffic:
+    """Keeps the scenario's background vehicles and pedestrians in the network.
+
+    Each vehicle slot keeps its type; when a vehicle arrives, the slot's next vehicle
+    departs on another route from the pool, and likewise for pedestrians, so the
+    counts hold for the whole run. Draws come from ``rng`` in a fixed order.
+    """
+
+    def __init__(self, demand: Demand, rng: random.Random):
+        self.demand, self.rng = demand, rng
+        self._generation: dict[str, int] = {}
+
+    def populate(self) -> None:
+        for slot, kind in enumerate(self.demand.vehicle_kinds):
+            self._add_vehicle(f"bg{slot}", kind, first=True)
+        for slot in range(self.demand.pedestrians):
+            self._add_person(f"ped{slot}", first=True)
+
+    def top_up(self) -> None:
+        for vid in libsumo.simulation.getArrivedIDList():
+            if vid.startswith("bg"):
+                slot = vid.split(".")[0]
+                self._add_vehicle(slot, self.demand.vehicle_kinds[int(slot[2:])], first=False)
+        for pid in libsumo.simulation.getArrivedPersonIDList():
+            if pid.startswith("ped"):
+                self._add_person(pid.split(".")[0], first=False)
+
+    def counts(self) -> dict[str, int]:
+        """Background vehicles and pedestrians in the network now, and vehicles waiting to be inserted."""
+        return {"vehicles": sum(1 for v in libsumo.vehicle.getIDList() if v.startswith("bg")),
+                "pedestrians": sum(1 for p in libsumo.person.getIDList() if p.startswith("ped")),
+                "waiting": sum(1 for v in libsumo.simulation.getPendingVehicles() if v.startswith("bg"))}
+
+    def _next_id(self, slot: str) -> str:
+        gen = self._generation[slot] = self._generation.get(slot, -1) + 1
+        return f"{slot}.{gen}"
+
+    def _add_vehicle(self, slot: str, kind: str, first: bool) -> None:
+        pool = self.demand.route_pool["bicycle" if kind == "bicycle" else "motor"]
+        libsumo.vehicle.add(self._next_id(slot), self.rng.choice(pool), typeID=kind, depart="now",
+                            departLane="best", departPos="random_free" if first else "base",
+                            departSpeed="avg" if first else "0")
+
+    def _add_person(self, slot: str, first: bool) -> None:
+        edges = self.demand.walk_edges
+        for _ in range(10):
+            a, b = self.rng.choice(edges), self.rng.choice(edges)
+            pos = self.rng.uniform(0.0, libsumo.lane.getLength(f"{a}_0"))
+            if a == b:
+                continue
+            stages = libsumo.simulation.findIntermodalRoute(a, b)
+            if stages and any(st.edges for st in stages):
+                pid = self._next_id(slot)
+                libsumo.person.add(pid, a, pos if first else 0.0)
+                for st in stages:
+                    libsumo.person.appendStage(pid, st)
+                return
