@@ -297,15 +297,35 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
         source=source, **scalars)
 
 
-def check_against_net(sc: Scenario, edges: frozenset[str]) -> None:
-    """Raise if the scenario names an edge the network does not have."""
+def check_against_net(sc: Scenario, edges: dict) -> None:
+    """Raise if the scenario names what the network does not have.
+
+    ``edges`` maps edge id -> :class:`towns.netfile.EdgeInfo`.
+    """
     for i, e in enumerate(sc.ego.route):
         if e not in edges:
             raise ScenarioError(sc.source, f"ego.route[{i}]", "an edge id of the network", e)
     for i, ev in enumerate(sc.events):
         edge = getattr(ev, "edge", None)
-        if edge is not None and edge not in edges:
-            raise ScenarioError(sc.source, f"events[{i}].edge", "an edge id of the network", edge)
+        if edge is None:
+            continue
+        where = f"events[{i}]"
+        if edge not in edges:
+            raise ScenarioError(sc.source, f"{where}.edge", "an edge id of the network", edge)
+        info = edges[edge]
+        pos = getattr(ev, "pos_m", None)
+        if isinstance(ev, (SuddenCrossing, BlockedLane)) and pos > info.length_m:
+            raise ScenarioError(sc.source, f"{where}.pos_m", f"a position on {edge} (0 to {info.length_m:.1f} m)", pos)
+        if isinstance(ev, BlockedLane) and ev.lane not in info.driving_lane_indices:
+            raise ScenarioError(sc.source, f"{where}.lane",
+                                f"a driving lane of {edge}: one of {list(info.driving_lane_indices)}", ev.lane)
+        if isinstance(ev, RedLightRunner) and not info.ends_at_signal:
+            raise ScenarioError(sc.source, f"{where}.edge", "an edge that ends at a traffic light", edge)
+        if isinstance(ev, CutIn):
+            if len(info.driving_lane_indices) < 2:
+                raise ScenarioError(sc.source, f"{where}.edge", "an edge with at least two driving lanes", edge)
+            if sc.ego.route and edge not in sc.ego.route:
+                raise ScenarioError(sc.source, f"{where}.edge", "an edge of ego.route", edge)
 
 
 def load_scenario(path: str | Path, check_net: bool = True) -> Scenario:
@@ -321,13 +341,13 @@ def load_scenario(path: str | Path, check_net: bool = True) -> Scenario:
         sc = sc.replace(net=str((path.parent / sc.net).resolve()))
     if check_net:
         from towns import BuildError, resolve_net
-        from towns.netfile import edge_ids, first_gap
+        from towns.netfile import edge_infos, first_gap
 
         try:
             files = resolve_net(sc.map_ref)
         except BuildError as exc:
             raise ScenarioError(source, "net" if sc.net else "town", "a network that loads", str(exc)) from None
-        check_against_net(sc, edge_ids(files.net))
+        check_against_net(sc, {e.id: e for e in edge_infos(files.net)})
         gap = first_gap(files.net, sc.ego.route) if sc.ego.route else None
         if gap is not None:
             raise ScenarioError(source, f"ego.route[{gap + 1}]",

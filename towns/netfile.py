@@ -95,6 +95,8 @@ class EdgeInfo:
     has_sidewalk: bool
     start_xy: tuple[float, float]
     kind: str  # the plain-XML type: street, arterial, highway, ramp, roundabout, rural ('' if unknown)
+    driving_lane_indices: tuple[int, ...] = ()  # lane indices that allow passenger cars (0 = rightmost)
+    ends_at_signal: bool = False  # the edge ends at a traffic-light junction
 
 
 def edge_infos(path: Path) -> tuple[EdgeInfo, ...]:
@@ -105,7 +107,8 @@ def edge_infos(path: Path) -> tuple[EdgeInfo, ...]:
         out.append(EdgeInfo(e.getID(), e.getFromNode().getID(), e.getToNode().getID(), e.getLength(),
                             e.getSpeed(), len(driving), any(ln.allows("bicycle") for ln in lanes),
                             any(ln.allows("pedestrian") and not ln.allows("passenger") for ln in lanes),
-                            tuple(lanes[0].getShape()[0][:2]), e.getType() or ""))
+                            tuple(lanes[0].getShape()[0][:2]), e.getType() or "",
+                            tuple(ln.getIndex() for ln in driving), e.getToNode().getType() == "traffic_light"))
     return tuple(sorted(out, key=lambda x: x.id))
 
 
@@ -116,10 +119,6 @@ def shortest_path(path: Path, src: str, dst: str, vclass: str = "passenger") -> 
     if not edges:
         return None
     return tuple(e.getID() for e in edges), float(sum(e.getLength() for e in edges))
-
-
-def node_ids(path: Path) -> frozenset[str]:
-    return frozenset(n.getID() for n in read_net(path).getNodes())
 
 
 def first_gap(path: Path, edges: tuple[str, ...], vclass: str = "passenger") -> int | None:

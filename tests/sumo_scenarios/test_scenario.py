@@ -86,8 +86,14 @@ def test_broken_file_names_file_field_and_expectation(case, tmp_path):
     (GOOD.replace('pos_m = 40', 'pos_m = 40').replace('edge = "b1_b2"', 'edge = "nowhere"'), "events[0].edge"),
     (GOOD.replace('route = ["c00_b1", "b1_b2"]', 'route = ["c00_b1", "zz"]'), "ego.route[1]"),
     (GOOD.replace('route = ["c00_b1", "b1_b2"]', 'route = ["c00_b1", "t1_t2"]'), "ego.route[1]"),
+    (GOOD.replace('pos_m = 40', 'pos_m = 4000'), "events[0].pos_m"),
+    (GOOD + '[[events]]\nkind = "blocked_lane"\nedge = "b1_b2"\npos_m = 5\nlane = 0\n', "events[1].lane"),
+    (GOOD + '[[events]]\nkind = "red_light_runner"\nedge = "b1_c00"\n', "events[1].edge"),
+    (GOOD + '[[events]]\nkind = "cut_in"\nedge = "b1_b2"\n', "events[1].edge"),
 ])
-def test_unknown_edges_and_broken_routes_are_named(text, field, tmp_path):
+def test_what_the_network_lacks_is_named(text, field, tmp_path):
+    """Unknown edges, broken routes, positions past the edge, a sidewalk as lane, a runner far from any
+    light, a cut-in on a one-lane road."""
     path = tmp_path / "s.toml"
     path.write_text(text)
     with pytest.raises(ScenarioError) as info:
