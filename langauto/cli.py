@@ -82,6 +82,14 @@ def _demo(args) -> int:
     return 0
 
 
+def _render(args) -> int:
+    from langauto.render import main as render_main
+
+    render_main(args.town, args.scenario, args.weather, Path(args.out), args.step, args.rig,
+                Path(args.record) if args.record else None)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
     p = argparse.ArgumentParser(prog="langauto", description="LangAuto on SUMO", formatter_class=fmt)
@@ -110,6 +118,17 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=fmt)
     d.add_argument("--scenario", help="a scenario TOML (default: sumo_scenarios/library/demo_town01.toml)")
     d.set_defaults(func=_demo)
+
+    r = sub.add_parser("render", help="a contact sheet of all sensors at one moment of a scenario",
+                       formatter_class=fmt)
+    r.add_argument("--town", help="a town (default Town01 when no --scenario is given)")
+    r.add_argument("--scenario", help="a scenario TOML; the lane follower drives its ego")
+    r.add_argument("--weather", help="a weather preset, e.g. HardRainNight (default: the scenario's)")
+    r.add_argument("--step", type=int, default=50, help="how many 0.1 s steps to drive before the picture")
+    r.add_argument("--rig", choices=["default", "lmdrive"], default="default", help="sensor rig preset")
+    r.add_argument("--out", default="sheet.png", help="PNG to write")
+    r.add_argument("--record", help="also record every step of the run to this .rrd (rerun)")
+    r.set_defaults(func=_render)
     return p
 
 

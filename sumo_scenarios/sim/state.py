@@ -26,6 +26,7 @@ class EgoState:
     lane_index: int
     lane_pos_m: float
     on_road: bool  # centre inside the drivable area (lanes + junctions)
+    z_m: float = 0.0  # height of the road under the ego (tunnels, bridges); 0 off the network
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,7 @@ class Actor:
     speed_mps: float
     length_m: float
     width_m: float
+    z_m: float = 0.0  # height of the road under it
 
 
 @dataclass(frozen=True)

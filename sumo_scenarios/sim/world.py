@@ -128,7 +128,7 @@ class World:
         self._contacts: set[str] = set()
         self._next_tls: tuple | None = None
         self._pending: dict[str, Callable[[str], None]] = {}
-        self._on_route, self._front, self._sub = True, (0.0, 0.0), {}
+        self._on_route, self._front, self._sub, self._z = True, (0.0, 0.0), {}, 0.0
         self._crossers: list[_Crosser] = []
         self._n_jaywalkers = 0
         self._fired: list[EventFired] = []
@@ -244,7 +244,7 @@ class World:
 
     def _sync_route(self) -> None:
         """Keep the ego's SUMO route equal to where it actually goes."""
-        sx, sy = self._sub[VAR["pos"]]
+        sx, sy, self._z = self._sub[VAR["pos"]]
         edge = self._sub[VAR["road"]]
         mapped_ok = math.hypot(sx - self._front[0], sy - self._front[1]) < MAP_TOLERANCE_M
         was_free = not self._on_route
@@ -303,7 +303,7 @@ class World:
         if lane < 0 or not on_road:  # off the drivable area: no lane to report (SUMO may map it to a sidewalk)
             edge, lane = "", -1
         ego = EgoState(m.x_m, m.y_m, m.yaw_rad, m.speed_mps, m.accel_mps2, m.steer_rad, p.length_m, p.width_m,
-                       edge, lane, sub[VAR["lane_pos"]] if edge else 0.0, on_road)
+                       edge, lane, sub[VAR["lane_pos"]] if edge else 0.0, on_road, self._z if edge else 0.0)
         fired, self._fired = tuple(self._fired), []
         return WorldState(self.step_index, self.step_index / STEPS_PER_S, ego, actors, tuple(lights), new,
                           tuple(passed), fired, tuple(sub[VAR["edges"]][max(0, sub[VAR["route_index"]]):]))
@@ -329,12 +329,13 @@ class World:
             if VAR["vclass"] in v:  # a vehicle: SUMO's position is its front bumper
                 yaw, half = yaw_of(v[VAR["angle"]]), v[VAR["length"]] / 2
                 x, y = v[VAR["pos"]][0] - half * math.cos(yaw), v[VAR["pos"]][1] - half * math.sin(yaw)
+                z = v[VAR["pos"]][2]
                 kind = actor_kind(v[VAR["vclass"]])
             else:
-                yaw, (x, y), kind = yaw_of(v[VAR["angle"]]), v[VAR["pos"]][:2], "pedestrian"
+                yaw, (x, y, z), kind = yaw_of(v[VAR["angle"]]), v[VAR["pos"]], "pedestrian"
             speed = scripted[aid].speed_mps if aid in scripted else v[VAR["speed"]]
             size = (v[VAR["length"]], v[VAR["width"]]) if kind != "pedestrian" else PEDESTRIAN_BOX_M
-            out.append(Actor(aid, kind, x, y, yaw, speed, *size))
+            out.append(Actor(aid, kind, x, y, yaw, speed, *size, z))
         out.sort(key=lambda a: (a.x_m - m.x_m) ** 2 + (a.y_m - m.y_m) ** 2)
         return tuple(out)
 
@@ -403,6 +404,10 @@ class World:
         right = np.array([math.sin(yaw), -math.cos(yaw)])
         start = np.array([x, y]) + right * (libsumo.lane.getWidth(lanes[0]) / 2 + 1.5)
         return start, start - right * (2 * width + 3.0)
+
+    def signal_states(self) -> dict[str, str]:
+        """Every traffic light's current SUMO state string (one character per link: r/y/g/G/o)."""
+        return {t: libsumo.trafficlight.getRedYellowGreenState(t) for t in libsumo.trafficlight.getIDList()}
 
     def on_insert(self, vehicle_id: str, action: Callable[[str], None]) -> None:
         """Run ``action(vehicle_id)`` once SUMO has inserted the vehicle (speed modes need it)."""
