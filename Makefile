@@ -21,6 +21,7 @@ test: install
 
 bench: install
 	$(BIN)/python bench/sim_step.py
+	$(BIN)/python bench/render.py
 
 clean:
 	rm -rf $(VENV) *.egg-info

@@ -59,6 +59,23 @@ def _towns_stats(args) -> int:
     return 0 if all(not r["failures"] for r in rows) else 1
 
 
+def _towns_scene(args) -> int:
+    from sumo_scenarios.sensors.scene import load_scene, to_trimesh
+    from towns import resolve_net
+
+    scene = load_scene(resolve_net(args.name))
+    out = Path(args.out or f"{args.name}.glb")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    to_trimesh(scene).export(out)
+    counts = {}
+    from sumo_scenarios.sensors.semantic import NAMES
+
+    for cls in scene.sem.tolist():
+        counts[NAMES[cls]] = counts.get(NAMES[cls], 0) + 1
+    print(f"wrote {out}: {len(scene.tris)} triangles (" + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) + ")")
+    return 0
+
+
 def _scenario_check(args) -> int:
     from sumo_scenarios.scenario import ScenarioError, load_scenario
 
@@ -78,7 +95,7 @@ def _scenario_check(args) -> int:
 def _demo(args) -> int:
     from langauto.demo import main as demo_main
 
-    demo_main(Path(args.scenario) if args.scenario else None)
+    demo_main(Path(args.scenario) if args.scenario else None, Path(args.record) if args.record else None)
     return 0
 
 
@@ -107,6 +124,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="machine-readable output")
     s.add_argument("--net", action="append", help="a town name or .net.xml/.xodr path (repeatable; default: all)")
     s.set_defaults(func=_towns_stats)
+    g = tsub.add_parser("scene", help="export the town's 3-D sensor scene (trimesh) to .glb/.ply/.obj",
+                        formatter_class=fmt)
+    g.add_argument("name", help="Town01 ... Town10, or a .net.xml path")
+    g.add_argument("--out", help="file to write (default NAME.glb)")
+    g.set_defaults(func=_towns_scene)
 
     sc = sub.add_parser("scenario", help="scenario files", formatter_class=fmt)
     ssub = sc.add_subparsers(dest="scenario_command", required=True)
@@ -117,6 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="drive a lane-following ego through a scenario and summarise",
                        formatter_class=fmt)
     d.add_argument("--scenario", help="a scenario TOML (default: sumo_scenarios/library/demo_town01.toml)")
+    d.add_argument("--record", help="render the sensors every step and record the run to this .rrd (rerun)")
     d.set_defaults(func=_demo)
 
     r = sub.add_parser("render", help="a contact sheet of all sensors at one moment of a scenario",

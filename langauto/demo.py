@@ -108,14 +108,25 @@ class DemoSummary:
         return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def run_demo(scenario: Scenario) -> DemoSummary:
+def run_demo(scenario: Scenario, record: Path | None = None) -> DemoSummary:
+    """Drive the scenario with the lane follower; with ``record``, render the sensors and log each step."""
     summary = DemoSummary(scenario.name, scenario.map_ref)
+    recorder = sensors = None
     with World(scenario) as world:
         st = world.start()
         driver = LaneFollower(world.route_path)
         summary.route_m = world.route_path.length_m
+        if record is not None:
+            from sumo_scenarios.sensors.record import Recorder
+            from sumo_scenarios.sensors.render import Sensors
+
+            recorder = Recorder(record, name=scenario.name)
+            sensors = Sensors(world.files, weather=scenario.weather, seed=scenario.seed)
         for _ in range(int(round(scenario.duration_s / DT_S))):
-            st = world.step(driver.act(st))
+            control = driver.act(st)
+            if recorder is not None:
+                recorder.log(st, sensors.render(st, world.signal_states()), control)
+            st = world.step(control)
             summary.distance_m += st.ego.speed_mps * DT_S
             for c in st.collisions:
                 summary.collisions[c.other_kind] = summary.collisions.get(c.other_kind, 0) + 1
@@ -129,11 +140,15 @@ def run_demo(scenario: Scenario) -> DemoSummary:
                 break
         summary.duration_s = st.time_s
         summary.route_progress_m = driver.s_m
+    if recorder is not None:
+        recorder.close()
     return summary
 
 
-def main(scenario_path: Path | None = None) -> DemoSummary:
+def main(scenario_path: Path | None = None, record: Path | None = None) -> DemoSummary:
     sc = load_scenario(scenario_path or DEMO_SCENARIO)
-    summary = run_demo(sc)
+    summary = run_demo(sc, record)
     print(summary.table())
+    if record is not None:
+        print(f"recorded {record} (open it with: rerun {record})")
     return summary

@@ -26,10 +26,10 @@ def require_embree():
 class Hits:
     t_m: np.ndarray  # (N,) distance along the ray, inf on a miss
     sem: np.ndarray  # (N,) uint8 class (SKY on a miss)
-    rgb: np.ndarray  # (N, 3) uint8 albedo
-    normal: np.ndarray  # (N, 3) float32 unit normal facing the ray origin
-    lamp: np.ndarray  # (N,) int32 traffic-light head index of a lamp face, -1 otherwise
+    prim: np.ndarray  # (N,) int32 triangle index: into the static scene, or the actors' where ``dynamic``
     dynamic: np.ndarray  # (N,) bool: the hit is an actor
+    ng: np.ndarray  # (N, 3) float32 geometric normal of the hit triangle from Embree (not unit length)
+    lamp: np.ndarray  # (N,) int32 traffic-light head index of a lamp face, -1 otherwise
 
 
 def _normals(tris: np.ndarray) -> np.ndarray:
@@ -53,23 +53,24 @@ class StaticCaster:
         return self.scene.run(origins, dirs, output=1)
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray, actors: "DynamicScene | None" = None,
-             groups: list[slice] | None = None) -> Hits:
-        """Nearest hits; ``groups`` are slices of rays sharing one origin (a sensor) or pointing straight
-        down (the birdview), used to skip rays that cannot reach an actor."""
+             select=None) -> Hits:
+        """Nearest hits of (N, 3) float32 rays, world frame.
+
+        ``select(t_static) -> row indices`` names the rays worth casting through ``actors`` too
+        (those that may reach an actor before their static hit); default: all of them.
+        """
         from sumo_scenarios.sensors.semantic import SKY
 
         r = self.scene.run(origins, dirs, output=1)
         prim = r["primID"]  # (N,)
         hit = prim >= 0
         t = np.where(hit, r["tfar"], np.inf).astype(np.float32)
-        idx = np.where(hit, prim, 0)
-        sem = np.where(hit, self.sem[idx], SKY).astype(np.uint8)
-        rgb = self.rgb[idx]
-        normal = self.normals[idx]
-        lamp = np.where(hit, self.lamp[idx], -1)
+        sem = np.where(hit, self.sem[np.maximum(prim, 0)], SKY).astype(np.uint8)
+        lamp = np.where(hit, self.lamp[np.maximum(prim, 0)], -1)
+        ng = r["Ng"]
         dynamic = np.zeros(len(t), dtype=bool)
         if actors is not None and actors.n:
-            sel = actors.candidates(origins, dirs, t, groups or [slice(0, len(dirs))])
+            sel = select(t) if select is not None else np.arange(len(t))
             if len(sel):
                 d = actors.scene.run(origins[sel], dirs[sel], output=1)
                 dp = d["primID"]
@@ -77,64 +78,32 @@ class StaticCaster:
                 rows, di = sel[closer], dp[closer]
                 t[rows] = d["tfar"][closer]
                 sem[rows] = actors.sem[di]
-                rgb = rgb.copy()
-                rgb[rows] = actors.rgb[di]
-                normal = normal.copy()
-                normal[rows] = actors.normals[di]
+                prim[rows] = di
+                ng[rows] = d["Ng"][closer]
                 lamp[rows] = -1
                 dynamic[rows] = True
-        flip = np.einsum("ij,ij->i", normal, dirs) > 0
-        normal = np.where(flip[:, None], -normal, normal)
-        return Hits(t, sem, rgb, normal, lamp, dynamic)
+        return Hits(t, sem, prim, dynamic, ng, lamp)
 
 
 class DynamicScene:
-    """This frame's actors as boxes in their own small Embree scene.
-
-    ``candidates`` culls rays that cannot reach any actor: those whose azimuth misses every
-    actor's bounding circle as seen from the ray's origin, or whose static hit is nearer
-    than the nearest actor could be.
-    """
+    """This frame's actors as boxes in their own small Embree scene (``circles``: their footprints)."""
 
     def __init__(self, tris: np.ndarray, sem: np.ndarray, rgb: np.ndarray, circles: np.ndarray):
         self.n = len(tris)
         self.circles = circles  # (K, 3): x, y, radius of each actor's footprint
+        self.top_z_m = float(tris[:, :, 2].max()) if self.n else 0.0  # the highest point of any actor
         if self.n:
             rtcore_scene, mesh_construction = require_embree()
             self.scene = rtcore_scene.EmbreeScene()
             mesh_construction.TriangleMesh(self.scene, np.ascontiguousarray(tris, dtype=np.float32))
             self.sem, self.rgb, self.normals = sem, rgb, _normals(tris)
-
-    def candidates(self, origins: np.ndarray, dirs: np.ndarray, t_static: np.ndarray, groups: list[slice]
-                   ) -> np.ndarray:
-        """Row indices of rays that may hit an actor before their static hit."""
-        keep = np.zeros(len(dirs), dtype=bool)
-        for g in groups:
-            o, d = origins[g], dirs[g]
-            if len(o) == 0:
-                continue
-            if np.all(d[:, 2] < -0.999):  # straight down: inside some actor's footprint circle
-                seg = np.zeros(len(o), dtype=bool)
-                for cx, cy, r in self.circles:
-                    seg |= (o[:, 0] - cx) ** 2 + (o[:, 1] - cy) ** 2 <= r * r
-                keep[g] = seg
-                continue
-            ox, oy = float(o[0, 0]), float(o[0, 1])  # one origin for the whole group
-            dx, dy = self.circles[:, 0] - ox, self.circles[:, 1] - oy
-            dist = np.hypot(dx, dy)
-            if np.any(dist <= self.circles[:, 2]):
-                seg = np.ones(len(o), dtype=bool)  # the origin is inside an actor's circle
-            else:
-                near = float((dist - self.circles[:, 2]).min())
-                seg = _in_intervals(np.arctan2(d[:, 1], d[:, 0]), np.arctan2(dy, dx),
-                                    np.arcsin(np.minimum(1.0, self.circles[:, 2] / dist)))
-                seg &= t_static[g] * np.hypot(d[:, 0], d[:, 1]) >= near  # reaches beyond the nearest actor
-            keep[g] = seg
-        return np.flatnonzero(keep)
+        else:
+            self.sem, self.rgb, self.normals = (np.zeros(0, np.uint8), np.zeros((0, 3), np.uint8),
+                                                np.zeros((0, 3), np.float32))
 
 
-def _in_intervals(az: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """Whether each angle of ``az`` (rad, in [-pi, pi]) lies in any interval centre +/- half."""
+def merged_intervals(centre: np.ndarray, half: np.ndarray) -> list[tuple[float, float]]:
+    """Angular intervals centre +/- half (rad) merged and split at +/-pi, as sorted (lo, hi) pairs."""
     lo = (centre - half + math.pi) % (2 * math.pi) - math.pi  # (K,) starts in [-pi, pi)
     hi = lo + 2 * half
     wrap = hi > math.pi  # these continue from -pi
@@ -148,6 +117,4 @@ def _in_intervals(az: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.nd
         else:
             ms.append(a)
             me.append(b)
-    ms_a, me_a = np.asarray(ms), np.asarray(me)
-    k = np.searchsorted(ms_a, az, side="right") - 1  # (N,) the interval starting at or before each angle
-    return (k >= 0) & (az <= me_a[np.maximum(k, 0)])
+    return list(zip(ms, me))

@@ -18,7 +18,7 @@ import numpy as np
 from sumo_scenarios.sensors import semantic as S
 from sumo_scenarios.sensors.labels import Labels, compute_labels
 from sumo_scenarios.sensors.mesh import boxes
-from sumo_scenarios.sensors.raycast import DynamicScene, StaticCaster
+from sumo_scenarios.sensors.raycast import DynamicScene, StaticCaster, merged_intervals
 from sumo_scenarios.sensors.rig import RigConfig
 from sumo_scenarios.sensors.scene import StaticScene, load_scene
 from sumo_scenarios.weather import WeatherLook, look
@@ -82,6 +82,20 @@ def actor_geometry(actors, lamp_free: bool = True):
             np.asarray(circles, float).reshape(-1, 3))
 
 
+@dataclass(frozen=True)
+class _Bundle:
+    """One sensor's rays in the ego frame, with what culling needs precomputed."""
+
+    name: str
+    sl: slice
+    origin: np.ndarray  # (3,) ego frame (the birdview: unused, its rays each start above their cell)
+    az_sorted: np.ndarray  # (n,) ray azimuths in the ego frame, sorted
+    perm: np.ndarray  # (n,) indices of az_sorted into the bundle's rays
+    horiz: np.ndarray  # (n,) horizontal length of each unit direction
+    slope: np.ndarray  # (n,) rise over run of each direction (the same in the world frame)
+    down: bool  # the birdview's vertical rays
+
+
 class Sensors:
     """The rig for one town: the static scene and Embree built once, then ``render`` per frame."""
 
@@ -91,57 +105,119 @@ class Sensors:
         self.look: WeatherLook = look(weather)
         self.scene = scene or load_scene(files)
         self.caster = StaticCaster(self.scene.tris, self.scene.sem, self.scene.rgb, self.scene.lamp)
-        self._cam_dirs = [c.ray_dirs() for c in rig.cameras]  # ego frame, each (H*W, 3)
         self._cam_fwd = [c.forward() for c in rig.cameras]
-        self._lidar_dirs = rig.lidar.ray_dirs()  # (C*A, 3)
-        n_bev = rig.bev_size
-        res = rig.bev_resolution_m
-        rows = (np.arange(n_bev) + 0.5) * res  # distance from the raster's far edge
-        xs = rig.bev_ahead_m - rows  # (S,) forward coordinate of each row, top row = ahead
+        self._lidar_dirs = rig.lidar.ray_dirs()  # (C*A, 3) ego frame
+        n_bev, res = rig.bev_size, rig.bev_resolution_m
+        xs = rig.bev_ahead_m - (np.arange(n_bev) + 0.5) * res  # (S,) forward coordinate of each row, top = ahead
         ys = (n_bev / 2 - (np.arange(n_bev) + 0.5)) * res  # (S,) left coordinate of each column
         gx, gy = np.meshgrid(xs, ys, indexing="ij")  # (S, S)
-        self._bev_xy = np.stack([gx.ravel(), gy.ravel()], axis=1).astype(np.float32)  # (S*S, 2) ego frame
+        bev_o = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, BEV_ABOVE_M)])  # (S*S, 3) ego frame
+        lid = rig.lidar
+        parts = [(c.name, np.array([c.x_m, c.y_m, c.z_m]), c.ray_dirs()) for c in rig.cameras]
+        parts.append(("lidar", np.array([lid.x_m, lid.y_m, lid.z_m]), self._lidar_dirs))
+        origins, dirs, self._bundles, n = [], [], [], 0
+        for name, o, d in parts:
+            az = np.arctan2(d[:, 1], d[:, 0])
+            perm = np.argsort(az)
+            horiz = np.hypot(d[:, 0], d[:, 1])
+            self._bundles.append(_Bundle(name, slice(n, n + len(d)), o, az[perm], perm, horiz,
+                                         d[:, 2] / np.maximum(horiz, 1e-6), False))
+            origins.append(np.broadcast_to(o, d.shape))
+            dirs.append(d)
+            n += len(d)
+        self._bev = slice(n, n + len(bev_o))
+        self._bundles.append(_Bundle("bev", self._bev, np.zeros(3), np.zeros(0), np.zeros(0, int), np.zeros(0),
+                                     np.zeros(0), True))
+        origins.append(bev_o)
+        dirs.append(np.broadcast_to(np.array([0.0, 0.0, -1.0]), bev_o.shape))
+        self._orig_e = np.concatenate(origins).astype(np.float32)  # (N, 3) ego frame
+        self._dirs_e = np.concatenate(dirs).astype(np.float32)  # (N, 3) ego frame
         self._sun = self._sun_dir()
+        self._sun_rgb, self._amb_rgb = (v.astype(np.float32) for v in self._light())
+        self._lit_static = self._lit_table(self.caster.normals, self.scene.rgb)  # (M, 2, 3)
+        self._haze = self._sky(np.array([[1.0, 0.0, 0.0]], np.float32))[0] if not self.look.night else \
+            np.array([0.03, 0.035, 0.05], np.float32)
 
     # -------------------------------------------------------------- one frame
     def rays(self, ego) -> tuple[np.ndarray, np.ndarray, list[slice]]:
         """Every ray of the rig for ego pose ``ego`` (world frame): origins, dirs, a slice per sensor."""
         c, s = math.cos(ego.yaw_rad), math.sin(ego.yaw_rad)
-        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=np.float32)
+        rot_t = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]], dtype=np.float32)  # R transposed
         base = np.array([ego.x_m, ego.y_m, ego.z_m], dtype=np.float32)
-        origins, dirs, slices, n = [], [], [], 0
-        mounts = [(cam.x_m, cam.y_m, cam.z_m) for cam in self.rig.cameras]
-        lid = self.rig.lidar
-        for mount, d in zip(mounts + [(lid.x_m, lid.y_m, lid.z_m)], self._cam_dirs + [self._lidar_dirs]):
-            o = base + rot @ np.asarray(mount, dtype=np.float32)
-            origins.append(np.broadcast_to(o, d.shape))
-            dirs.append(d @ rot.T)
-            slices.append(slice(n, n + len(d)))
-            n += len(d)
-        bev = self._bev_xy @ rot[:2, :2].T + base[:2]  # (S*S, 2) world
-        # from just above the ego's roof, so a tunnel shows its road, not the ground above it
-        origins.append(np.column_stack([bev, np.full(len(bev), ego.z_m + BEV_ABOVE_M, np.float32)]))
-        dirs.append(np.broadcast_to(np.array([0.0, 0.0, -1.0], np.float32), (len(bev), 3)))
-        slices.append(slice(n, n + len(bev)))
-        return (np.ascontiguousarray(np.concatenate(origins), dtype=np.float32),
-                np.ascontiguousarray(np.concatenate(dirs), dtype=np.float32), slices)
+        origins = np.empty_like(self._orig_e)  # (N, 3): one origin per sensor, one per birdview cell
+        for b in self._bundles:
+            if b.down:
+                origins[b.sl] = self._orig_e[b.sl] @ rot_t + base
+            else:
+                origins[b.sl] = b.origin.astype(np.float32) @ rot_t + base
+        dirs = self._dirs_e @ rot_t  # (N, 3)
+        return origins, np.ascontiguousarray(dirs), [b.sl for b in self._bundles]
+
+    def _candidates(self, ego, dyn: DynamicScene, t_static: np.ndarray) -> np.ndarray:
+        """Rays that may reach an actor before their static hit (the rest skip the actor scene).
+
+        For each sensor: rays whose azimuth falls in an actor's footprint circle as seen from the
+        sensor, and whose static hit lies beyond the nearest actor; birdview rays inside a footprint.
+        """
+        c, s = math.cos(ego.yaw_rad), math.sin(ego.yaw_rad)
+        rel = dyn.circles[:, :2] - (ego.x_m, ego.y_m)  # (K, 2) world offsets from the ego
+        cx, cy = c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]  # ego frame
+        radius = dyn.circles[:, 2]
+        top_z = dyn.top_z_m - ego.z_m  # the highest actor roof, relative to the road under the ego
+        out = []
+        for b in self._bundles:
+            if b.down:
+                inside = np.zeros(b.sl.stop - b.sl.start, dtype=bool)
+                xy = self._orig_e[b.sl, :2]
+                for x, y, r in zip(cx, cy, radius):
+                    inside |= (xy[:, 0] - x) ** 2 + (xy[:, 1] - y) ** 2 <= r * r
+                out.append(b.sl.start + np.flatnonzero(inside))
+                continue
+            dx, dy = cx - b.origin[0], cy - b.origin[1]
+            dist = np.hypot(dx, dy)
+            if np.any(dist <= radius):
+                out.append(np.arange(b.sl.start, b.sl.stop))
+                continue
+            rows = []
+            for lo, hi in merged_intervals(np.arctan2(dy, dx), np.arcsin(np.minimum(1.0, radius / dist))):
+                i0, i1 = np.searchsorted(b.az_sorted, lo), np.searchsorted(b.az_sorted, hi, side="right")
+                rows.append(b.perm[i0:i1])
+            if not rows:
+                continue
+            idx = np.concatenate(rows)
+            near = float((dist - radius).min())
+            # reaches beyond the nearest actor, and is not already above every roof there
+            keep = t_static[b.sl.start + idx] * b.horiz[idx] >= near
+            keep &= b.slope[idx] <= (top_z - b.origin[2]) / max(near, 0.1)
+            idx = idx[keep]
+            out.append(b.sl.start + idx)
+        return np.sort(np.concatenate(out)) if out else np.zeros(0, dtype=int)
 
     def render(self, state, signals: dict[str, str] | None = None) -> SensorFrame:
         """Render ``state`` (a WorldState); ``signals`` maps tls id -> SUMO state string (e.g. 'GGrr')."""
         ego = state.ego
         origins, dirs, slices = self.rays(ego)
         dyn = DynamicScene(*actor_geometry(state.actors))
-        hits = self.caster.cast(origins, dirs, dyn, slices)
+        hits = self.caster.cast(origins, dirs, dyn, lambda t: self._candidates(ego, dyn, t))
+        self._dyn_rgb = dyn.rgb
+        lit_dynamic = self._lit_table(dyn.normals, dyn.rgb)
         lamp_rgb = self._lamp_colours(signals or {})
         rng = np.random.default_rng([self.seed, state.step])
+        n_cam = len(self.rig.cameras)
+        cam_sl = slice(0, slices[n_cam - 1].stop) if n_cam else slice(0, 0)
+        shaded, depth = self._shade(hits, cam_sl, dirs[cam_sl], lamp_rgb, ego, lit_dynamic)
         cams = {}
         for k, cam in enumerate(self.rig.cameras):
-            sl = slices[k]
-            cams[cam.name] = self._camera(cam, k, hits, sl, dirs[sl], lamp_rgb, rng, ego)
-        lid_sl = slices[len(self.rig.cameras)]
+            sl = slice(slices[k].start - cam_sl.start, slices[k].stop - cam_sl.start)
+            img = shaded[sl].reshape(cam.height, cam.width, 3)
+            if self.look.rain > 0:
+                img = _rain_streaks(img, self.look.rain, rng)
+            cams[cam.name] = CameraImage((np.sqrt(img) * 255.0 + 0.5).astype(np.uint8),  # gamma 2
+                                         depth[sl].reshape(cam.height, cam.width),
+                                         hits.sem[slices[k]].reshape(cam.height, cam.width))
+        lid_sl = slices[n_cam]
         lidar, lidar_sem = self._lidar(hits, lid_sl, dirs[lid_sl], rng)
-        bev_sl = slices[-1]
-        bev = np.where(np.isfinite(hits.t_m[bev_sl]), hits.sem[bev_sl], S.UNLABELED).reshape(
+        bev = np.where(np.isfinite(hits.t_m[self._bev]), hits.sem[self._bev], S.UNLABELED).reshape(
             self.rig.bev_size, self.rig.bev_size)
         labels = compute_labels(state, self.scene.geometry, bev)
         return SensorFrame(state.step, self.look.name, cams, lidar, lidar_sem, labels)
@@ -172,57 +248,76 @@ class Sensors:
         else:
             top, horizon = np.array([0.25, 0.45, 0.85]), np.array([0.7, 0.8, 0.92])
         grey = np.array([0.6, 0.62, 0.65]) * (0.25 if w.night else 1.0)
-        top = top + (grey - top) * w.cloudiness
-        horizon = horizon + (grey - horizon) * w.cloudiness
+        top = (top + (grey - top) * w.cloudiness).astype(np.float32)
+        horizon = (horizon + (grey - horizon) * w.cloudiness).astype(np.float32)
         return horizon + (top - horizon) * np.sqrt(up)
 
     def _lamp_colours(self, signals: dict[str, str]) -> np.ndarray:
         out = np.zeros((len(self.scene.heads), 3), dtype=np.float32)
-        names = {"r": "red", "R": "red", "y": "yellow", "Y": "yellow", "g": "green", "G": "green"}
         for i, head in enumerate(self.scene.heads):
             st = signals.get(head.tls_id, "")
             chars = [st[k] for k in head.link_indices if k < len(st)]
             state = "green" if any(ch in "gG" for ch in chars) else (
                 "yellow" if any(ch in "yY" for ch in chars) else ("red" if chars else "off"))
-            out[i] = np.asarray(LAMP_RGB[names.get(state[0], state)], dtype=np.float32) / 255.0
+            out[i] = np.asarray(LAMP_RGB[state], dtype=np.float32) / 255.0
         return out
 
-    def _camera(self, cam, k: int, hits, sl: slice, dirs: np.ndarray, lamp_rgb: np.ndarray, rng, ego) -> CameraImage:
+    def _lit_table(self, normals: np.ndarray, rgb: np.ndarray) -> np.ndarray:
+        """(M, 2, 3) linear colour of each triangle lit by this weather's sun and sky: seen from the
+        side its normal points to (0) and from the other side (1)."""
+        out = np.empty((len(normals), 2, 3), dtype=np.float32)
+        albedo = rgb.astype(np.float32) / 255.0
+        for side, sign in ((0, 1.0), (1, -1.0)):
+            n = normals * sign
+            lam = np.clip(n @ self._sun, 0.0, 1.0)[:, None]
+            sky_light = 0.6 + 0.4 * np.clip(n[:, 2:3], 0.0, 1.0)  # faces turned up see more sky
+            out[:, side] = albedo * (self._amb_rgb * sky_light + self._sun_rgb * lam)
+        return out
+
+    def _shade(self, hits, sl: slice, dirs: np.ndarray, lamp_rgb: np.ndarray, ego, lit_dynamic: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Linear RGB (n, 3) and optical-axis depth (n,) of every camera pixel (all cameras at once)."""
         w = self.look
         t = hits.t_m[sl]
         hit = np.isfinite(t)
         sem = hits.sem[sl]
-        albedo = hits.rgb[sl].astype(np.float32) / 255.0  # (n, 3)
-        normal = hits.normal[sl]
-        sun, amb = self._light()
-        lam = np.clip(normal @ self._sun, 0.0, 1.0)[:, None]  # (n, 1)
-        light = amb[None, :] * (0.6 + 0.4 * np.clip(normal[:, 2:3], 0, 1)) + sun[None, :] * lam
+        prim = np.maximum(hits.prim[sl], 0)
+        back = (np.einsum("ij,ij->i", hits.ng[sl], dirs) > 0).astype(np.intp)  # (n,) we see the normal's back
+        colour = self._lit_static[prim, back]  # (n, 3)
+        dyn = np.flatnonzero(hits.dynamic[sl])
+        if len(dyn):
+            colour[dyn] = lit_dynamic[prim[dyn], back[dyn]]
+        tt = np.where(hit, t, np.float32(1e4))
         if w.night:  # the ego's headlights: a cone ahead of the car, falling off with distance
             fwd = np.array([math.cos(ego.yaw_rad), math.sin(ego.yaw_rad), 0.0], dtype=np.float32)
-            cone = np.clip((dirs @ fwd - 0.75) / 0.25, 0.0, 1.0)[:, None]
-            light = light + cone * 1.6 / (1.0 + (np.nan_to_num(t, posinf=1e3)[:, None] / 18.0) ** 2)
-        colour = albedo * light
+            cone = np.clip((dirs @ fwd - 0.75) * 4.0, 0.0, 1.0)
+            albedo = self.scene.rgb[prim].astype(np.float32)  # (n, 3)
+            if len(dyn):
+                albedo[dyn] = self._dyn_rgb[prim[dyn]]
+            colour += albedo * (cone * (1.6 / 255.0) / (1.0 + (tt / 18.0) ** 2))[:, None]
         if w.wetness > 0:  # wet asphalt: darker, and it mirrors the sky
-            road = (sem == S.ROAD)[:, None]
-            refl = self._sky(dirs * np.array([1, 1, -1], np.float32))
-            colour = np.where(road, colour * (1 - 0.45 * w.wetness) + 0.25 * w.wetness * refl * (
-                0.3 if w.night else 1.0), colour)
+            road = np.flatnonzero(sem == S.ROAD)
+            refl = self._sky(dirs[road] * np.array([1, 1, -1], np.float32)) * (0.3 if w.night else 1.0)
+            colour[road] = colour[road] * (1 - 0.45 * w.wetness) + 0.25 * w.wetness * refl
         lamps = hits.lamp[sl]
         lit = lamps >= 0
         if lit.any():  # lamps glow whatever the light
-            colour[lit] = lamp_rgb[lamps[lit]] * (1.0 if not w.night else 1.3)
-        sky = self._sky(dirs)
-        colour = np.where(hit[:, None], colour, sky)
-        fog = 1.0 - np.exp(-np.nan_to_num(t, posinf=1e4) / w.visibility_m)[:, None]  # (n, 1)
-        haze = sky.mean(axis=0) if not w.night else np.array([0.03, 0.035, 0.05])
-        colour = np.where(hit[:, None], colour * (1 - fog) + haze * fog, colour)
-        img = np.clip(colour, 0.0, 1.0).reshape(cam.height, cam.width, 3)
-        if w.rain > 0:
-            img = _rain_streaks(img, w.rain, rng)
-        rgb = (np.sqrt(img) * 255.0 + 0.5).astype(np.uint8)  # gamma 2
-        depth = np.where(hit, t * (dirs @ _rotated_fwd(self._cam_fwd[k], ego.yaw_rad)), SKY_DEPTH_M)
-        return CameraImage(rgb, depth.reshape(cam.height, cam.width).astype(np.float32),
-                           sem.reshape(cam.height, cam.width))
+            colour[lit] = lamp_rgb[lamps[lit]] * (1.3 if w.night else 1.0)
+        fog = 1.0 - np.exp(-tt / w.visibility_m)[:, None]  # (n, 1)
+        colour += (self._haze - colour) * fog
+        miss = np.flatnonzero(~hit)
+        colour[miss] = self._sky(dirs[miss])
+        np.clip(colour, 0.0, 1.0, out=colour)
+        # depth along each camera's optical axis: the pixel ray's component along it
+        depth = np.full(len(t), SKY_DEPTH_M, dtype=np.float32)
+        offset = 0
+        for k, cam in enumerate(self.rig.cameras):
+            n = cam.width * cam.height
+            axis = _rotated_fwd(self._cam_fwd[k], ego.yaw_rad)
+            part = slice(offset, offset + n)
+            depth[part] = np.where(hit[part], t[part] * (dirs[part] @ axis), SKY_DEPTH_M)
+            offset += n
+        return colour, depth
 
     def _lidar(self, hits, sl: slice, world_dirs: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
         lid, w = self.rig.lidar, self.look
@@ -235,7 +330,8 @@ class Sensors:
         r = t[keep] + (rng.normal(0.0, 0.02 + 0.04 * w.rain, int(keep.sum())) if w.rain > 0 else 0.0)
         pts = d * r[:, None] + np.array([lid.x_m, lid.y_m, lid.z_m], np.float32)  # (P, 3) ego frame
         sem = hits.sem[sl][keep]
-        cos_inc = np.abs(np.einsum("ij,ij->i", hits.normal[sl][keep], world_dirs[keep]))
+        ng = hits.ng[sl][keep]
+        cos_inc = np.abs(np.einsum("ij,ij->i", ng, world_dirs[keep])) / np.maximum(np.linalg.norm(ng, axis=1), 1e-9)
         intensity = S.REFLECTIVITY[sem] * (0.3 + 0.7 * cos_inc) * np.exp(-0.004 * r) * (1.0 - 0.3 * w.rain)
         return np.column_stack([pts, intensity]).astype(np.float32), sem
 

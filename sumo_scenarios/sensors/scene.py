@@ -265,3 +265,16 @@ def _stop_signs(soup: Soup, g: NetGeometry) -> None:
             line = np.array([[*_side(p, sign.heading_rad, 0.0, 0.3), z + 0.02],
                              [*_side(p, sign.heading_rad, -sign.road_width_m, 0.3), z + 0.02]])
             soup.add(strip(line, 0.2), S.ROAD_LINE, WHITE)
+
+
+def to_trimesh(scene: StaticScene):
+    """The scene as one ``trimesh.Trimesh`` with its colours (export it to .glb/.ply to look at it)."""
+    import trimesh
+
+    faces = np.arange(len(scene.tris) * 3).reshape(-1, 3)
+    colours = np.column_stack([scene.rgb, np.full(len(scene.rgb), 255, np.uint8)])
+    # every triangle has its own three vertices, so per-vertex colours carry the per-face colours exactly
+    mesh = trimesh.Trimesh(vertices=scene.tris.reshape(-1, 3), faces=faces, vertex_colors=np.repeat(colours, 3, 0),
+                           process=False)
+    mesh.metadata["semantic"] = scene.sem
+    return mesh

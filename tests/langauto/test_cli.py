@@ -1,6 +1,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -49,3 +50,35 @@ def test_demo_prints_its_summary(capsys):
     out = capsys.readouterr().out
     for row in ("distance driven", "collisions", "lights passed", "route progress"):
         assert row in out
+
+
+@pytest.mark.render
+def test_render_writes_a_contact_sheet(tmp_path, capsys):
+    from PIL import Image
+
+    out = tmp_path / "sheet.png"
+    assert cli(["render", "--town", "Town02", "--weather", "HardRainNight", "--step", "5", "--out", str(out)]) == 0
+    img = Image.open(out)
+    assert img.size[0] >= 640 and img.size[1] >= 400
+    assert "wrote" in capsys.readouterr().out
+
+
+@pytest.mark.render
+def test_render_town_must_match_scenario(library, tmp_path, capsys):
+    assert cli(["render", "--town", "Town05", "--scenario", str(library / "leader_brake.toml"),
+                "--out", str(tmp_path / "x.png")]) == 2
+    assert "'town'" in capsys.readouterr().err
+
+
+@pytest.mark.render
+def test_demo_record_writes_a_verified_rrd(tmp_path, library):
+    import shutil
+    import subprocess
+
+    rrd = tmp_path / "demo.rrd"
+    sc = tmp_path / "short.toml"
+    sc.write_text((library / "leader_brake.toml").read_text().replace("duration_s = 40.0", "duration_s = 1.0"))
+    assert cli(["demo", "--scenario", str(sc), "--record", str(rrd)]) == 0
+    exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    out = subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr

@@ -3,6 +3,8 @@
 import math
 import shutil
 import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -144,8 +146,11 @@ def test_detection_grid_cells_and_bounds():
     assert grid[19, 0, 3] == pytest.approx(math.pi / 2)
 
 
-@pytest.mark.skipif(shutil.which("rerun") is None and not shutil.os.path.exists(".venv/bin/rerun"),
-                    reason="rerun CLI not installed")
+def rerun_exe() -> str:
+    """The rerun CLI that the rerun-sdk wheel puts next to this interpreter."""
+    return shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+
+
 def test_recording_opens_with_rerun(road, tmp_path):
     from sumo_scenarios.sensors.record import Recorder
 
@@ -156,8 +161,19 @@ def test_recording_opens_with_rerun(road, tmp_path):
             st = state(x=100.0 + k, actors=[car_ahead(12.0)], step=k)
             rec.log(st, sensors.render(st))
     assert path.stat().st_size > 10_000
-    exe = shutil.which("rerun") or ".venv/bin/rerun"
+    exe = rerun_exe()
     out = subprocess.run([exe, "rrd", "verify", str(path)], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     stats = subprocess.run([exe, "rrd", "stats", str(path)], capture_output=True, text=True)
     assert stats.returncode == 0
+
+
+def test_scene_exports_through_trimesh(road, tmp_path):
+    import trimesh
+
+    from langauto.cli import main as cli
+
+    out = tmp_path / "road.ply"
+    assert cli(["towns", "scene", str(road.net), "--out", str(out)]) == 0
+    mesh = trimesh.load(out, process=False)
+    assert len(mesh.faces) == len(load_scene(road).tris)
