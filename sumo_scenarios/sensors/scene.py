@@ -150,10 +150,15 @@ def _junctions(soup: Soup, g: NetGeometry) -> None:
 
 
 def _pedestrian_areas(soup: Soup, g: NetGeometry) -> None:
+    from shapely.ops import unary_union
+
+    # where cars drive through junctions: a walking area never paves over it
+    driven = unary_union([LineString(np.asarray(ln.shape)[:, :2]).buffer(ln.width_m / 2, cap_style="flat")
+                          for ln in g.lanes if ln.function == "internal" and ln.driving and len(ln.shape) >= 2])
     for ln in g.lanes:
         pts = np.asarray(ln.shape, dtype=float)
         if ln.function == "walkingarea" and len(pts) >= 3:
-            poly = Polygon(pts[:, :2]).buffer(0)
+            poly = Polygon(pts[:, :2]).buffer(0).difference(driven)
             for part in getattr(poly, "geoms", [poly]):
                 soup.add(triangulate(part, float(pts[:, 2].mean()) + KERB_M), S.SIDEWALK, SIDEWALK)
         elif ln.function == "crossing" and len(pts) >= 2:

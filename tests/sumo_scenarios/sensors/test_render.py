@@ -75,17 +75,23 @@ def test_box_ten_metres_ahead_in_lidar_and_detection_grid(road):
 
 
 def test_semantics_agree_between_camera_and_lidar(road):
-    rig = RigConfig(cameras=(CameraConfig("front", 1.3, 0.0, 2.3, 0.0, 161, 121),), lidar=LidarConfig(channels=64))
-    frame = Sensors(road, rig).render(state(actors=[car_ahead(12.0)]))
+    """Project every LiDAR point into the front camera: the pixel there has the point's class."""
+    cam_cfg = CameraConfig("front", 1.3, 0.0, 2.3, 0.0, 320, 240)
+    rig = RigConfig(cameras=(cam_cfg,), lidar=LidarConfig(channels=64, azimuth_steps=720))
+    frame = Sensors(road, rig).render(state(actors=[car_ahead(12.0), car_ahead(25.0, y=1.6)]))
     cam = frame.cameras["front"]
-    centre_row = int(np.argmin(np.abs(cam.depth_m[:, 80] - 9.7)))  # the car's rear face, straight ahead
-    assert cam.semantic[centre_row, 80] == S.VEHICLE
-    ahead = frame.lidar[(np.abs(frame.lidar[:, 1]) < 0.3) & (frame.lidar[:, 0] > 8) & (frame.lidar[:, 0] < 11)]
-    sem = frame.lidar_semantic[(np.abs(frame.lidar[:, 1]) < 0.3) & (frame.lidar[:, 0] > 8) & (frame.lidar[:, 0] < 11)]
-    assert len(ahead) and set(sem[ahead[:, 2] > 0.5].tolist()) == {S.VEHICLE}
-    assert set(np.unique(frame.lidar_semantic)) <= set(np.unique(np.concatenate(
-        [c.semantic.ravel() for c in frame.cameras.values()]))) | {S.VEHICLE, S.SIDEWALK, S.ROAD, S.ROAD_LINE,
-                                                                  S.TERRAIN, S.BUILDING, S.VEGETATION}
+    p = frame.lidar[:, :3] - (cam_cfg.x_m, cam_cfg.y_m, cam_cfg.z_m)  # camera-centred, x forward
+    f = cam_cfg.focal_px
+    ahead = p[:, 0] > 2.0
+    u = (cam_cfg.width / 2 - f * p[ahead, 1] / p[ahead, 0]).astype(int)
+    v = (cam_cfg.height / 2 - f * p[ahead, 2] / p[ahead, 0]).astype(int)
+    inside = (u >= 0) & (u < cam_cfg.width) & (v >= 0) & (v < cam_cfg.height)
+    lidar_cls = frame.lidar_semantic[ahead][inside]
+    pixel_cls = cam.semantic[v[inside], u[inside]]
+    assert inside.sum() > 1000
+    assert np.mean(lidar_cls == pixel_cls) > 0.9
+    on_cars = lidar_cls == S.VEHICLE
+    assert on_cars.sum() > 20 and np.mean(pixel_cls[on_cars] == S.VEHICLE) > 0.9
 
 
 def test_same_seed_renders_byte_identical_frames(road):
