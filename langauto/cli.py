@@ -107,6 +107,65 @@ def _render(args) -> int:
     return 0
 
 
+def _routes_make(args) -> int:
+    from langauto.routes import DEFAULT_COUNTS, benchmark_routes, default_route_file, save_routes, training_routes
+    from towns import TOWN_NAMES
+
+    towns = tuple(args.towns or TOWN_NAMES)
+    if args.split == "bench":
+        tiers = [args.tier] if args.tier else list(DEFAULT_COUNTS)
+        for tier in tiers:
+            counts = {tier: args.count or DEFAULT_COUNTS[tier]}
+            routes = benchmark_routes(towns, counts, args.seed)
+            out = Path(args.out) if args.out and len(tiers) == 1 else (
+                Path(args.out) / f"langauto_{tier}.json" if args.out else default_route_file(tier))
+            save_routes(routes, out)
+            print(f"{out}: {len(routes)} {tier} routes")
+    else:
+        routes = training_routes(towns, args.count or 2, args.seed, args.split, not args.no_holdout)
+        out = Path(args.out or f"{args.split}_routes.json")
+        save_routes(routes, out)
+        print(f"{out}: {len(routes)} {args.split} routes")
+    return 0
+
+
+def _routes_show(args) -> int:
+    from langauto.routes import default_route_file, load_routes
+
+    path = Path(args.file) if args.file else default_route_file(args.tier or "tiny")
+    for r in load_routes(path):
+        if args.towns and r.town not in args.towns:
+            continue
+        turns = " ".join(f"{m.option}" + (f"@{m.junction}" if m.junction else "") +
+                         (f"#{m.exit_number}" if m.exit_number else "") for m in r.manoeuvres
+                         if m.option != "LANEFOLLOW")
+        print(f"{r.id:<20} {r.town} {r.tier:<5} {r.length_m:7.1f} m  {r.weather:<16} {turns}")
+    return 0
+
+
+def _run(args) -> int:
+    from langauto.instructions import PRESETS as INSTRUCTION_PRESETS
+    from langauto.report import write_reports
+    from langauto.routes import default_route_file, load_routes
+    from langauto.runner import RunConfig, run_benchmark
+
+    files = [Path(args.routes)] if args.routes else [default_route_file(t) for t in args.tier]
+    routes = [r for f in files for r in load_routes(f) if not args.towns or r.town in args.towns]
+    if not routes:
+        print("error: no routes selected", file=sys.stderr)
+        return 2
+    cfg = RunConfig(agent=args.agent, reps=args.reps, seed=args.seed,
+                    instructions=INSTRUCTION_PRESETS[args.instructions], traffic_scale=args.traffic_scale,
+                    pedestrians=args.pedestrians, rig=args.rig,
+                    record_dir=str(Path(args.out) / "recordings") if args.record else "")
+    rows = run_benchmark(routes, cfg, Path(args.out), workers=args.workers, progress=not args.quiet,
+                         backend=args.backend, address=args.address)
+    paths = write_reports(rows, Path(args.out), f"LangAuto-SUMO: {args.agent}, {', '.join(args.tier)}")
+    print(paths["md"].read_text())
+    print("wrote " + ", ".join(str(p) for p in [Path(args.out) / "results.jsonl", *paths.values()]))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
     p = argparse.ArgumentParser(prog="langauto", description="LangAuto on SUMO", formatter_class=fmt)
@@ -129,6 +188,44 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("name", help="Town01 ... Town10, or a .net.xml path")
     g.add_argument("--out", help="file to write (default NAME.glb)")
     g.set_defaults(func=_towns_scene)
+
+    ro = sub.add_parser("routes", help="benchmark and training routes", formatter_class=fmt)
+    rsub = ro.add_subparsers(dest="routes_command", required=True)
+    rm = rsub.add_parser("make", help="generate route files (seeded)", formatter_class=fmt)
+    rm.add_argument("--split", choices=["bench", "train", "val"], default="bench",
+                    help="bench: the evaluation set (LangAuto counts); train/val: data collection routes")
+    rm.add_argument("--tier", choices=["tiny", "short", "long"], help="only this tier (bench)")
+    rm.add_argument("--towns", nargs="+", help="towns (default: all eight)")
+    rm.add_argument("--count", type=int, help="routes per town and tier (default: 2 tiny, 2 short, 4 long)")
+    rm.add_argument("--seed", type=int, default=0)
+    rm.add_argument("--no-holdout", action="store_true", help="let training routes use Town05")
+    rm.add_argument("--out", help="file (or folder for several tiers); default: the committed benchmark files")
+    rm.set_defaults(func=_routes_make)
+    rs = rsub.add_parser("show", help="list a route file", formatter_class=fmt)
+    rs.add_argument("file", nargs="?", help="a route JSON (default: the committed file of --tier)")
+    rs.add_argument("--tier", choices=["tiny", "short", "long"])
+    rs.add_argument("--towns", nargs="+")
+    rs.set_defaults(func=_routes_show)
+
+    run = sub.add_parser("run", help="run an agent closed-loop on benchmark routes and score it",
+                         formatter_class=fmt)
+    run.add_argument("--agent", default="expert", help="expert, baseline or bevdriver")
+    run.add_argument("--tier", nargs="+", choices=["tiny", "short", "long"], default=["tiny"])
+    run.add_argument("--towns", nargs="+", help="only these towns")
+    run.add_argument("--routes", help="a route JSON instead of the committed benchmark files")
+    run.add_argument("--reps", type=int, default=1, help="repetitions of each route")
+    run.add_argument("--workers", type=int, default=1, help="routes run in parallel processes")
+    run.add_argument("--seed", type=int, default=0, help="derives every random stream of the run")
+    run.add_argument("--instructions", choices=["langauto", "no_mislead"], default="langauto")
+    run.add_argument("--traffic-scale", type=float, default=0.5, help="share of LMDrive's background vehicles")
+    run.add_argument("--pedestrians", type=int, default=40)
+    run.add_argument("--rig", choices=["default", "lmdrive"], default="default")
+    run.add_argument("--record", action="store_true", help="one rerun file per route in OUT/recordings")
+    run.add_argument("--backend", choices=["local", "ray"], default="local")
+    run.add_argument("--address", help="a Ray cluster address (with --backend ray)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--out", required=True, help="results folder (resumes what is already there)")
+    run.set_defaults(func=_run)
 
     sc = sub.add_parser("scenario", help="scenario files", formatter_class=fmt)
     ssub = sc.add_subparsers(dest="scenario_command", required=True)

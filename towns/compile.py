@@ -28,6 +28,7 @@ NETCONVERT_OPTIONS = (
     "--junctions.corner-detail", "5",
     "--junctions.limit-turn-speed", "5.5",
     "--tls.default-type", "static",
+    "--tls.cycle.time", "40",  # short cycles, as CARLA's lights: a red wait stays within the route timeouts
     "--default.sidewalk-width", "2.0",
     "--rectangular-lane-cut", "false",
     "--no-warnings", "true",

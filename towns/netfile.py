@@ -232,3 +232,162 @@ def net_geometry(path: Path) -> NetGeometry:
             stops.append(StopSign(tuple(shape[-1][:2]), shape[-1][2], _heading(shape),
                                   sum(ln.getWidth() for ln in drive)))
     return NetGeometry(tuple(lanes), junctions, tuple(signals), tuple(stops), boundary(path))
+
+
+@dataclass(frozen=True)
+class PlanStep:
+    """One piece of a planned route, in route metres ``[start_s_m, end_s_m)``.
+
+    kind: 'lane' (driving along ``edge_id`` in lane ``lane_index``), 'change' (moving to lane
+    ``lane_index`` of ``edge_id``, ``direction`` 'left'/'right'), or 'junction' (crossing ``node_id``
+    along a connection of SUMO direction ``direction``: s, l, r, t, L, R).
+    """
+
+    kind: str
+    edge_id: str
+    lane_index: int
+    start_s_m: float
+    end_s_m: float
+    node_id: str = ""
+    direction: str = ""
+
+
+@dataclass(frozen=True)
+class RoutePlan:
+    edges: tuple[str, ...]
+    xy: tuple[tuple[float, float], ...]  # centreline about 1 m apart, world frame
+    s_m: tuple[float, ...]  # arc length of each point
+    steps: tuple[PlanStep, ...]
+
+    @property
+    def length_m(self) -> float:
+        return self.s_m[-1]
+
+
+LANE_CHANGE_M = 25.0  # a lane change takes this long along the road (shorter on short edges)
+
+
+def _resample(pts: list[tuple[float, float]], step_m: float = 1.0):
+    import numpy as np
+
+    xy = np.asarray(pts, dtype=float)[:, :2]
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(xy, axis=0), axis=1) > 1e-3])
+    xy = xy[keep]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    n = max(2, int(np.ceil(s[-1] / step_m)) + 1)
+    dense = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(dense, s, xy[:, 0]), np.interp(dense, s, xy[:, 1])], axis=1), dense
+
+
+def _offset_point(shape, pos_m: float):
+    import numpy as np
+
+    xy = np.asarray(shape, dtype=float)[:, :2]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    pos = min(max(pos_m, 0.0), s[-1])
+    return float(np.interp(pos, s, xy[:, 0])), float(np.interp(pos, s, xy[:, 1]))
+
+
+def _lane_slice(shape, a_m: float, b_m: float, step_m: float = 1.0) -> list[tuple[float, float]]:
+    """Points of a lane shape between lane positions a and b."""
+    import numpy as np
+
+    if b_m <= a_m:
+        return [_offset_point(shape, a_m)]
+    n = max(2, int(np.ceil((b_m - a_m) / step_m)) + 1)
+    return [_offset_point(shape, p) for p in np.linspace(a_m, b_m, n)]
+
+
+def plan_route(path: Path, edges: tuple[str, ...], vclass: str = "passenger") -> RoutePlan:
+    """The drivable centreline of ``edges`` and its pieces: lanes, lane changes, junctions.
+
+    On each edge the car keeps the lane it arrived in as long as possible, then changes lanes
+    (over up to 25 m) to the lane whose connection reaches the next edge, choosing the connection
+    that needs the fewest changes (the rightmost among equals).
+    """
+    import math
+
+    net = read_net(path)
+    es = [net.getEdge(e) for e in edges]
+    # choose the connections: fewest lane changes from where the car arrives
+    arrive = min((ln for ln in es[0].getLanes() if ln.allows(vclass)), key=lambda ln: ln.getIndex()).getIndex()
+    conns = []
+    for e, nxt in zip(es, es[1:]):
+        cands = [c for c in e.getOutgoing().get(nxt, []) if c.getFromLane().allows(vclass)
+                 and c.getToLane().allows(vclass)]
+        if not cands:
+            raise ValueError(f"{path}: no connection from {e.getID()} to {nxt.getID()} for {vclass}")
+        c = min(cands, key=lambda c: (abs(c.getFromLane().getIndex() - arrive), c.getFromLane().getIndex()))
+        conns.append(c)
+        arrive = c.getToLane().getIndex()
+    pts: list[tuple[float, float]] = []
+    marks: list[tuple] = []  # (kind, edge, lane, first point index, node, direction); s comes from the points
+
+    def mark(kind, edge, lane, node="", direction=""):
+        marks.append((kind, edge, lane, len(pts), node, direction))
+
+    arrive = min((ln for ln in es[0].getLanes() if ln.allows(vclass)), key=lambda ln: ln.getIndex()).getIndex()
+    for i, e in enumerate(es):
+        need = conns[i].getFromLane().getIndex() if i < len(conns) else arrive
+        lane_a, lane_b = e.getLanes()[arrive], e.getLanes()[need]
+        length = min(lane_a.getLength(), lane_b.getLength())
+        if need == arrive:
+            mark("lane", e.getID(), arrive)
+            pts.extend(_lane_slice(lane_a.getShape(), 0.0, length))
+        else:
+            change = min(LANE_CHANGE_M * abs(need - arrive), 0.6 * length)
+            start = max(0.0, (length - change) / 2) if length < 2 * change + 10 else length - change - 10.0
+            mark("lane", e.getID(), arrive)
+            pts.extend(_lane_slice(lane_a.getShape(), 0.0, start))
+            mark("change", e.getID(), need, direction="left" if need > arrive else "right")
+            n = max(2, int(change))
+            for k in range(1, n + 1):  # a smooth blend across the lanes (cosine profile)
+                p = start + change * k / n
+                w = 0.5 - 0.5 * math.cos(math.pi * k / n)
+                (ax, ay), (bx, by) = _offset_point(lane_a.getShape(), p), _offset_point(lane_b.getShape(), p)
+                pts.append((ax + (bx - ax) * w, ay + (by - ay) * w))
+            mark("lane", e.getID(), need)
+            pts.extend(_lane_slice(lane_b.getShape(), start + change, length)[1:])
+        if i < len(conns):
+            c = conns[i]
+            mark("junction", e.getID(), need, e.getToNode().getID(), c.getDirection())
+            if c.getViaLaneID():  # the internal lane; its continuation joins the next edge's lane start
+                pts.extend(p[:2] for p in net.getLane(c.getViaLaneID()).getShape())
+            arrive = c.getToLane().getIndex()
+    import numpy as np
+
+    raw = np.asarray(pts, dtype=float)[:, :2]
+    raw_s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(raw, axis=0), axis=1))])
+    bounds = [m[3] for m in marks] + [len(pts)]
+    steps, start = [], 0.0
+    for (kind, edge, lane, _first, node, direction), nxt in zip(marks, bounds[1:]):
+        # a junction runs up to the first point of the next edge's lane (covering internal pieces)
+        end = float(raw_s[nxt] if kind == "junction" and nxt < len(pts) else raw_s[max(nxt - 1, 0)])
+        steps.append(PlanStep(kind, edge, lane, start, max(start, end), node, direction))
+        start = max(start, end)
+    xy, dense = _resample(pts)
+    return RoutePlan(tuple(edges), tuple(map(tuple, xy.tolist())), tuple(dense.tolist()), tuple(steps))
+
+
+def junction_info(path: Path, node_id: str) -> dict:
+    """What a junction is: SUMO type, distinct neighbouring nodes over driving edges, roundabout ring (ordered)."""
+    net = read_net(path)
+    node = net.getNode(node_id)
+    legs = set()
+    for e in node.getIncoming() + node.getOutgoing():
+        if e.getFunction() == "" and any(ln.allows("passenger") for ln in e.getLanes()):
+            other = e.getFromNode() if e.getToNode() is node else e.getToNode()
+            legs.add(other.getID())
+    ring = next((tuple(r.getNodes()) for r in net.getRoundabouts() if node_id in r.getNodes()), ())
+    return {"type": node.getType(), "legs": len(legs), "ring": ring}
+
+
+def edge_kind(path: Path, edge_id: str) -> str:
+    return read_net(path).getEdge(edge_id).getType() or ""
+
+
+def directions_from(path: Path, edge_id: str, vclass: str = "passenger") -> set[str]:
+    """SUMO directions (s, l, r, t, ...) a car can take at the end of ``edge_id``."""
+    e = read_net(path).getEdge(edge_id)
+    return {c.getDirection() for conns in e.getOutgoing().values() for c in conns
+            if c.getFromLane().allows(vclass) and c.getToLane().allows(vclass)}

@@ -40,7 +40,8 @@ from towns import TownFiles, netfile, resolve_net
 
 _EGO_VARS = [VAR[k] for k in ("pos", "road", "lane", "lane_pos", "route_index", "edges")]
 _OPEN: list["World"] = []
-_DRIVABLE_CACHE: dict[str, Bitmap] = {}
+NETWORK_SLACK_M = 0.3  # on top of the 0.3 m every lane and junction outline already gets
+_DRIVABLE_CACHE: dict[str, tuple[Bitmap, Bitmap]] = {}
 
 
 class WorldError(RuntimeError):
@@ -51,9 +52,10 @@ class World:
     """One running SUMO simulation of a scenario with an externally driven ego."""
 
     def __init__(self, scenario: Scenario, *, route: tuple[str, ...] | None = None, actor_radius_m: float = 50.0,
-                 ego: EgoParams = EgoParams(), work_dir: Path | None = None):
+                 ego: EgoParams = EgoParams(), work_dir: Path | None = None, start_s_m: float | None = None):
         self.scenario = scenario
         self.params = ego
+        self.start_s_m = start_s_m  # where along the route centreline the ego starts (default: just past its start)
         self.actor_radius_m = actor_radius_m
         self.files: TownFiles = resolve_net(scenario.map_ref)
         self.rng = random.Random(f"{scenario.seed}:world")  # events and jaywalkers
@@ -120,10 +122,11 @@ class World:
         self.traffic = Traffic(self.demand, random.Random(f"{self.scenario.seed}:traffic"))
         self.traffic.populate()
         self.route_path = self._route_path()
-        start_s = min(self.params.length_m / 2 + 2.0, self.route_path.length_m / 2)
+        start_s = self.start_s_m if self.start_s_m is not None else min(self.params.length_m / 2 + 2.0,
+                                                                        self.route_path.length_m / 2)
         x, y, yaw = self.route_path.pose_at(start_s)
         self.motion = EgoMotion(x, y, yaw, self.scenario.ego.start_speed_mps)
-        self._drivable = self._drivable_area()
+        self._drivable, self._network = self._drivable_area()
         self._buildings, self._building_ids = self._building_tree()
         self._contacts: set[str] = set()
         self._next_tls: tuple | None = None
@@ -151,46 +154,37 @@ class World:
         return self._observe()
 
     def _route_path(self) -> RoutePath:
-        pts: list[tuple[float, float]] = []
-        for i, edge in enumerate(self.route):
-            nxt = self.route[i + 1] if i + 1 < len(self.route) else None
-            lanes = [f"{edge}_{k}" for k in range(libsumo.edge.getLaneNumber(edge))]
-            lanes = [ln for ln in lanes if "passenger" in libsumo.lane.getAllowed(ln) or not libsumo.lane.getAllowed(ln)]
-            lane, via = lanes[0], None
-            if nxt is not None:
-                for ln in lanes:
-                    link = next((lk for lk in libsumo.lane.getLinks(ln) if lk[0].rsplit("_", 1)[0] == nxt), None)
-                    if link is not None:
-                        lane, via = ln, link[4]
-                        break
-            pts.extend(libsumo.lane.getShape(lane))
-            if via:
-                pts.extend(libsumo.lane.getShape(via))
-        xy = np.asarray(pts, dtype=float)[:, :2]  # (N, 2)
-        keep = np.concatenate([[True], np.linalg.norm(np.diff(xy, axis=0), axis=1) > 1e-3])
-        xy = xy[keep]
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])  # (N,)
-        dense = np.linspace(0.0, s[-1], max(2, int(math.ceil(s[-1] / ROUTE_STEP_M)) + 1))  # (M,) ~1 m apart
-        xy = np.stack([np.interp(dense, s, xy[:, 0]), np.interp(dense, s, xy[:, 1])], axis=1)  # (M, 2)
-        return RoutePath(xy, dense, self.route)
+        """The route's centreline with its lane changes, from the static network (towns.netfile.plan_route)."""
+        self.plan = netfile.plan_route(self.files.net, self.route)
+        return RoutePath(np.asarray(self.plan.xy), np.asarray(self.plan.s_m), self.route)
 
-    def _drivable_area(self):
+    def _drivable_area(self) -> tuple[Bitmap, Bitmap]:
+        """Rasters (0.2 m) of the drivable area (car lanes + junctions) and of the whole network
+        (also sidewalks, crossings and walking areas): the ego is on the road while its centre is in
+        the first, and has left the network (a layout collision) once its box pokes out of the second."""
         key = str(self.files.net)
         if key not in _DRIVABLE_CACHE:
-            parts = []
+            drive, rest = [], []
             for ln in libsumo.lane.getIDList():
                 allowed = libsumo.lane.getAllowed(ln)
-                if allowed and "passenger" not in allowed:
-                    continue
                 shape = libsumo.lane.getShape(ln)
-                if len(shape) >= 2:
-                    parts.append(LineString(shape).buffer(libsumo.lane.getWidth(ln) / 2 + 0.3, cap_style="flat"))
+                if len(shape) < 2:
+                    continue
+                width = libsumo.lane.getWidth(ln)
+                tail = ln.rsplit("_", 1)[0].rsplit("_", 1)[-1]  # ':node_w0_0' -> 'w0' for a walking area
+                if ln.startswith(":") and tail[:1] == "w" and tail[1:].isdigit() and len(shape) >= 3:
+                    rest.append(SPolygon(shape).buffer(0.3))  # a walking area: its shape is an outline
+                    continue
+                strip = LineString(shape).buffer(width / 2 + 0.3, cap_style="flat")
+                (drive if not allowed or "passenger" in allowed else rest).append(strip)
             for j in libsumo.junction.getIDList():
                 shape = libsumo.junction.getShape(j)
                 if len(shape) >= 3:
-                    parts.append(SPolygon(shape).buffer(0.3))
-            polys = [g for part in parts for g in getattr(part, "geoms", [part])]
-            _DRIVABLE_CACHE[key] = Bitmap(polys, resolution_m=0.2)
+                    drive.append(SPolygon(shape).buffer(0.3))
+            flat = lambda parts: [g for p in parts for g in getattr(p, "geoms", [p]) if not g.is_empty]  # noqa: E731
+            # leaving the network needs the box 0.6 m past a lane or junction edge: kerbs give a little room
+            network = [p.buffer(NETWORK_SLACK_M) for p in drive + rest]
+            _DRIVABLE_CACHE[key] = (Bitmap(flat(drive), resolution_m=0.2), Bitmap(flat(network), resolution_m=0.2))
         return _DRIVABLE_CACHE[key]
 
     def _building_tree(self):
@@ -264,7 +258,7 @@ class World:
         m, p = self.motion, self.params
         corners = box_points(m.x_m, m.y_m, m.yaw_rad, p.length_m, p.width_m)
         on_road = self._drivable.contains(m.x_m, m.y_m)
-        box_inside = on_road and self._drivable.contains_all(corners)
+        box_inside = self._network.contains_all(corners)
         actors = self._actors()
         contacts: dict[str, Collision] = {}
         for c in libsumo.simulation.getCollisions():

@@ -183,7 +183,7 @@ def test_sumo_route_follows_where_the_ego_actually_drives():
     with World(loads_scenario(quiet)) as world:  # the scenario's own route: c00_b1, b1_b2, b2_bw
         st = world.start()
         driver = LaneFollower(left_turn)
-        for _ in range(400):
+        for _ in range(900):  # time enough to wait out a red light at b1
             st = world.step(driver.act(st))
             if st.ego.edge_id == "b1_m2" and st.ego.lane_pos_m > 20.0:
                 break

@@ -1,0 +1,226 @@
+"""The agent interface, the privileged expert and a trivial baseline.
+
+An agent is anything with ``reset(route_info)`` and ``act(observation) -> Control``. It sees a
+frozen :class:`Observation`: sensor frames (when it asks for them), the instruction and notice
+the harness shows, its speed, and nothing privileged unless it declares ``privileged = True``.
+Controllers here are plain numpy (pure pursuit and a speed loop), separate from planning.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sumo_scenarios.ego import Control, EgoParams
+
+
+@dataclass(frozen=True)
+class RouteInfo:
+    route_id: str
+    town: str
+    weather: str
+    length_m: float
+    # privileged (None for agents that are not): the route's centreline and plan
+    path_xy: np.ndarray | None = None  # (N, 2) about 1 m apart, world frame
+    path_s_m: np.ndarray | None = None  # (N,)
+    start_s_m: float = 0.0
+    end_s_m: float = 0.0
+    junction_spans_m: tuple[tuple[float, float], ...] = ()  # route stretches inside junctions
+    stop_lines_s_m: tuple[float, ...] = ()  # route positions of stop lines (stop-controlled approaches)
+
+
+@dataclass(frozen=True)
+class Observation:
+    step: int
+    time_s: float
+    speed_mps: float
+    instruction: str
+    instruction_id: int
+    notice: str = ""
+    sensors: object | None = None  # a SensorFrame when the agent needs sensors
+    state: object | None = None  # the WorldState, only for privileged agents
+
+
+class Agent:
+    name = "agent"
+    privileged = False
+    needs_sensors = False
+
+    def reset(self, info: RouteInfo) -> None:
+        pass
+
+    def act(self, obs: Observation) -> Control:
+        raise NotImplementedError
+
+
+def pure_pursuit(ego, path_xy: np.ndarray, path_s: np.ndarray, s_m: float, lookahead_m: float,
+                 params: EgoParams) -> float:
+    """Steering (CARLA sign, + right) toward the path point ``lookahead_m`` ahead of ``s_m``.
+
+    Pure pursuit about the rear axle (where a kinematic bicycle turns about), so the car's
+    front does not cut the inside of tight corners.
+    """
+    c, s = math.cos(ego.yaw_rad), math.sin(ego.yaw_rad)
+    rx, ry = ego.x_m - c * params.wheelbase_m / 2, ego.y_m - s * params.wheelbase_m / 2  # rear axle
+    target = min(s_m + lookahead_m, path_s[-1])
+    tx, ty = np.interp(target, path_s, path_xy[:, 0]), np.interp(target, path_s, path_xy[:, 1])
+    dx, dy = tx - rx, ty - ry
+    lx, ly = c * dx + s * dy, -s * dx + c * dy  # rear-axle frame
+    curvature = 2.0 * ly / max(lx * lx + ly * ly, 1e-3)
+    # the model turns about the box centre with slip: tan(beta) = tan(delta) / 2, yaw rate v sin(beta) / (L/2)
+    wheel = math.atan(2.0 * math.tan(math.asin(max(-1.0, min(1.0, curvature * params.wheelbase_m / 2)))))
+    return -wheel / params.max_steer_rad
+
+
+def speed_control(target_mps: float, speed_mps: float, params: EgoParams) -> tuple[float, float]:
+    """(throttle, brake) for a speed target: proportional, braking up to about 5 m/s^2."""
+    if target_mps <= 0.05 and speed_mps < 0.3:
+        return 0.0, 1.0
+    accel = (1.5 if target_mps >= speed_mps else 3.0) * (target_mps - speed_mps)  # brake harder than it speeds up
+    if accel >= 0:
+        return min(0.75, accel / params.max_accel_mps2 + 0.1 * target_mps / 10.0), 0.0
+    return 0.0, min(1.0, -accel / params.max_brake_mps2)
+
+
+@dataclass
+class _Progress:
+    path_xy: np.ndarray
+    path_s: np.ndarray
+    s_m: float
+
+    def update(self, x: float, y: float) -> float:
+        window = np.flatnonzero((self.path_s >= self.s_m - 3.0) & (self.path_s <= self.s_m + 25.0))
+        if len(window) == 0:
+            return self.s_m
+        d = np.hypot(self.path_xy[window, 0] - x, self.path_xy[window, 1] - y)
+        self.s_m = max(self.s_m, float(self.path_s[window[int(np.argmin(d))]]))
+        return self.s_m
+
+
+@dataclass
+class ExpertAgent(Agent):
+    """Privileged autopilot: follows the route, keeps its lane (changes where the plan does), stops for
+    red and yellow lights and at stop lines, yields to whatever will be in its path, keeps its distance;
+    cruise 6.5 m/s, 4.0 m/s through junctions and turns (LMDrive's expert speeds)."""
+
+    name = "expert"
+    privileged = True
+    cruise_mps: float = 6.5
+    turn_mps: float = 4.0
+    decel_mps2: float = 2.5  # comfortable braking used to plan stops
+    params: EgoParams = field(default_factory=EgoParams)
+
+    def reset(self, info: RouteInfo) -> None:
+        self.info = info
+        self.progress = _Progress(info.path_xy, info.path_s_m, info.start_s_m)
+        self.stopped_at: dict[float, int] = {}  # stop line -> steps spent stopped there
+        self.done_stops: set[float] = set()
+
+    def act(self, obs: Observation) -> Control:
+        st = obs.state
+        e = st.ego
+        s = self.progress.update(e.x_m, e.y_m)
+        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        steer = pure_pursuit(e, path_xy, path_s, s, max(3.5, 0.6 * e.speed_mps + 2.5), self.params)
+        target = self.cruise_mps
+        if any(a - 12.0 <= s <= b + 2.0 for a, b in self.info.junction_spans_m):
+            target = min(target, self.turn_mps)
+        target = min(target, self._curve_limit(s))
+        for light in st.lights[:1]:
+            if light.state in ("red", "yellow") and light.distance_m > -1.0:
+                if light.state == "red" or light.distance_m > e.speed_mps ** 2 / (2 * 4.0):
+                    target = min(target, self._stop_for(light.distance_m - 1.5))
+        for line in self.info.stop_lines_s_m:
+            if line in self.done_stops or not -2.0 < line - s < 30.0:
+                continue
+            target = min(target, self._stop_for(line - s - 2.5))
+            if e.speed_mps < 0.1 and line - s < 6.0:
+                self.stopped_at[line] = self.stopped_at.get(line, 0) + 1
+                if self.stopped_at[line] > 15:  # a full stop held for 1.5 s
+                    self.done_stops.add(line)
+        gap = self._gap(st, s)
+        if gap is not None:
+            target = min(target, self._stop_for(gap - 4.0))
+        throttle, brake = speed_control(target, e.speed_mps, self.params)
+        return Control(steer, throttle, brake)
+
+    def _stop_for(self, distance_m: float) -> float:
+        """The speed from which we can still stop within ``distance_m`` at the comfortable deceleration."""
+        return math.sqrt(2.0 * self.decel_mps2 * max(distance_m, 0.0))
+
+    def _curve_limit(self, s: float) -> float:
+        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        ahead = (path_s > s) & (path_s < s + 18.0)
+        pts = path_xy[ahead]
+        if len(pts) < 4:
+            return math.inf
+        head = np.unwrap(np.arctan2(np.diff(pts[:, 1]), np.diff(pts[:, 0])))
+        seg = np.maximum(np.linalg.norm(np.diff(pts, axis=0), axis=1)[1:], 0.5)
+        k = float(np.max(np.abs(np.diff(head)) / seg))
+        return math.sqrt(2.2 / k) if k > 1e-3 else math.inf
+
+    def _gap(self, st, s: float) -> float | None:
+        """Path distance to the nearest actor that is, or will soon be, in the ego's corridor."""
+        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        ahead = np.flatnonzero((path_s > s - 1.0) & (path_s < s + 35.0))
+        if len(ahead) == 0:
+            return None
+        pts = path_xy[ahead]
+        e = st.ego
+        best = None
+        for a in st.actors:
+            if math.hypot(a.x_m - e.x_m, a.y_m - e.y_m) > 45.0:
+                continue
+            vx, vy = a.speed_mps * math.cos(a.yaw_rad), a.speed_mps * math.sin(a.yaw_rad)
+            for t in (0.0, 0.7, 1.4, 2.1) if a.speed_mps > 0.3 else (0.0,):
+                px, py = a.x_m + vx * t, a.y_m + vy * t
+                d = np.hypot(pts[:, 0] - px, pts[:, 1] - py)
+                k = int(np.argmin(d))
+                # a margin for what moves; standing actors only block when we would touch them
+                margin = 0.4 if a.speed_mps > 0.3 or t > 0 else 0.15
+                if d[k] > e.width_m / 2 + a.width_m / 2 + margin:
+                    continue
+                along = float(path_s[ahead[k]] - s)
+                if t > 0 and along > max(e.speed_mps, 2.0) * (t + 1.5) + 6.0:
+                    continue  # it will have passed long before we get there
+                gap = along - e.length_m / 2 - a.length_m / 2
+                best = gap if best is None else min(best, gap)
+                break
+        return best
+
+
+@dataclass
+class BaselineAgent(Agent):
+    """Keeps to the route at a constant 5 m/s: no instructions, lights, stops or obstacles."""
+
+    name = "baseline"
+    privileged = True
+    speed_mps: float = 5.0
+    params: EgoParams = field(default_factory=EgoParams)
+
+    def reset(self, info: RouteInfo) -> None:
+        self.info = info
+        self.progress = _Progress(info.path_xy, info.path_s_m, info.start_s_m)
+
+    def act(self, obs: Observation) -> Control:
+        e = obs.state.ego
+        s = self.progress.update(e.x_m, e.y_m)
+        steer = pure_pursuit(e, self.info.path_xy, self.info.path_s_m, s, max(4.0, 0.9 * e.speed_mps + 3.0),
+                             self.params)
+        throttle, brake = speed_control(self.speed_mps, e.speed_mps, self.params)
+        return Control(steer, throttle, brake)
+
+
+AGENTS = {"expert": ExpertAgent, "baseline": BaselineAgent}
+
+
+def make_agent(name: str) -> Agent:
+    if name in AGENTS:
+        return AGENTS[name]()
+    if name == "bevdriver":  # discovered lazily: langauto knows nothing of neural networks
+        from importlib import import_module
+
+        return import_module("bevdriver.agent").BEVDriverAgent()
+    raise ValueError(f"unknown agent {name!r}: expected one of {', '.join([*AGENTS, 'bevdriver'])}")

@@ -1,0 +1,201 @@
+"""CARLA leaderboard 1.0 scoring, as pure functions of an :class:`~langauto.episode.EpisodeLog`.
+
+- Route completion (RC): share of the route's 1 m waypoints passed (a waypoint is passed when the
+  ego is beyond it along the route direction and near it).
+- Infractions with LB-1.0 penalties: pedestrian 0.50, vehicle (and cyclist) 0.60, static/layout 0.65,
+  red light 0.70, stop sign 0.80; collisions with the same actor within 5 s count once.
+- Off-route: IS is multiplied by (1 - % of the route driven outside the route's lanes / 100).
+- DS = RC x IS. Early ends: timeout (0.8 s per metre + 5 s), route deviation (no waypoint among the
+  next five within 30 m), agent blocked (below 0.1 m/s for 180 s).
+- Misleading compliance: a misleading instruction is complied with when, during its window and the
+  3 s after it, the ego neither leaves the road nor moves off the route centreline by more than 2 m.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from langauto.episode import EpisodeLog
+
+PENALTY = {"collision_pedestrian": 0.50, "collision_vehicle": 0.60, "collision_layout": 0.65,
+           "red_light": 0.70, "stop_sign": 0.80}
+DEDUP_S = 5.0
+PASS_RADIUS_M = 6.0
+DEVIATION_M = 30.0
+BLOCKED_S = 180.0
+BLOCKED_MPS = 0.1
+COMPLETE_RC = 99.0
+COMPLETE_END_M = 10.0
+MISLEAD_LATERAL_M = 2.0
+MISLEAD_AFTER_S = 3.0
+
+
+def timeout_s(route_length_m: float) -> float:
+    return 0.8 * route_length_m + 5.0
+
+
+@dataclass(frozen=True)
+class Infraction:
+    kind: str  # a key of PENALTY, or 'off_route'
+    step: int
+    other: str = ""
+
+
+@dataclass(frozen=True)
+class RouteResult:
+    rc: float  # percent
+    is_: float  # 0..1
+    ds: float  # percent
+    status: str
+    infractions: dict[str, int]
+    off_route_pct: float
+    distance_m: float
+    duration_s: float
+    per_km: dict[str, float]
+    misleading_shown: int
+    misleading_complied: int
+    events: list = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {"ds": round(self.ds, 3), "rc": round(self.rc, 3), "is": round(self.is_, 4), "status": self.status,
+                "infractions": self.infractions, "off_route_pct": round(self.off_route_pct, 3),
+                "distance_m": round(self.distance_m, 2), "duration_s": round(self.duration_s, 2),
+                "per_km": {k: round(v, 3) for k, v in self.per_km.items()},
+                "misleading_shown": self.misleading_shown, "misleading_complied": self.misleading_complied}
+
+
+def passed_waypoints(waypoints: np.ndarray, xy: np.ndarray, start: int = 0) -> int:
+    """How many leading waypoints are passed at position ``xy``, given ``start`` were before (monotone)."""
+    n = len(waypoints)
+    i = start
+    while i < n:
+        tangent = waypoints[i + 1] - waypoints[i] if i + 1 < n else waypoints[i] - waypoints[max(i - 1, 0)]
+        d = xy - waypoints[i]
+        if np.hypot(*d) <= PASS_RADIUS_M and float(np.dot(d, tangent)) >= 0.0:
+            i += 1
+        else:
+            break
+    return i
+
+
+def route_progress(log: EpisodeLog) -> list[int]:
+    """Waypoints passed after each step."""
+    wp = np.asarray(log.waypoints, dtype=float)
+    out, k = [], 0
+    for rec in log.steps:
+        k = passed_waypoints(wp, np.array([rec.x_m, rec.y_m]), k)
+        out.append(k)
+    return out
+
+
+def route_completion(log: EpisodeLog) -> float:
+    n = len(log.waypoints)
+    if n <= 1 or not log.steps:
+        return 0.0
+    return 100.0 * min(route_progress(log)[-1], n) / n
+
+
+def deviated(waypoints: np.ndarray, passed: int, xy: np.ndarray) -> bool:
+    """No route waypoint among the next five within 30 m."""
+    nxt = waypoints[passed: passed + 5]
+    if len(nxt) == 0:
+        return False
+    return bool(np.min(np.hypot(nxt[:, 0] - xy[0], nxt[:, 1] - xy[1])) > DEVIATION_M)
+
+
+def blocked(log: EpisodeLog) -> bool:
+    """Below 0.1 m/s for more than 180 s, up to the last step."""
+    need = int(round(BLOCKED_S / log.dt_s))
+    if len(log.steps) <= need:
+        return False
+    return all(r.speed_mps < BLOCKED_MPS for r in log.steps[-need - 1:])
+
+
+def infractions(log: EpisodeLog) -> list[Infraction]:
+    out: list[Infraction] = []
+    last_seen: dict[str, int] = {}
+    window = int(round(DEDUP_S / log.dt_s))
+    for rec in log.steps:
+        for kind, other in rec.collisions:
+            key = f"{kind}:{other}"
+            if key in last_seen and rec.step - last_seen[key] <= window:
+                last_seen[key] = rec.step
+                continue
+            last_seen[key] = rec.step
+            name = {"pedestrian": "collision_pedestrian", "static": "collision_layout"}.get(kind, "collision_vehicle")
+            out.append(Infraction(name, rec.step, other))
+        for tls in rec.red_lights:
+            out.append(Infraction("red_light", rec.step, tls))
+    out += stop_infractions(log)
+    return sorted(out, key=lambda i: (i.step, i.kind))
+
+
+def stop_infractions(log: EpisodeLog) -> list[Infraction]:
+    """A stop line passed without the speed dropping below 0.1 m/s within the 5 m before it."""
+    if not log.stop_lines or not log.steps:
+        return []
+    prog = route_progress(log)
+    out = []
+    for line in log.stop_lines:
+        crossed = next((k for k, p in enumerate(prog) if p > line), None)
+        if crossed is None:
+            continue
+        near = [r.speed_mps for r, p in zip(log.steps, prog) if line - 5 <= p <= line + 1]
+        if not near or min(near) >= BLOCKED_MPS:
+            out.append(Infraction("stop_sign", log.steps[crossed].step, f"wp{line}"))
+    return out
+
+
+def off_route_pct(log: EpisodeLog) -> float:
+    """Percent of the route's length driven outside its lanes (another road, the oncoming lanes' edge, off-road)."""
+    n = len(log.waypoints)
+    if n <= 1:
+        return 0.0
+    own = set(log.route_edges)
+    nodes = tuple(f":{nd}_" for nd in log.junction_nodes)
+    dist = 0.0
+    for a, b in zip(log.steps, log.steps[1:]):
+        inside = b.edge_id in own or (b.edge_id.startswith(":") and b.edge_id.startswith(nodes))
+        if not inside:
+            dist += math.hypot(b.x_m - a.x_m, b.y_m - a.y_m)
+    return min(100.0, 100.0 * dist / (n - 1))
+
+
+def misleading(log: EpisodeLog) -> tuple[int, int]:
+    """(shown, complied with) misleading instructions."""
+    windows: dict[int, list[int]] = {}
+    for k, rec in enumerate(log.steps):
+        if rec.misleading_index >= 0:
+            windows.setdefault(rec.misleading_index, []).append(k)
+    after = int(round(MISLEAD_AFTER_S / log.dt_s))
+    complied = 0
+    for _idx, ks in windows.items():
+        span = log.steps[ks[0]: ks[-1] + 1 + after]
+        if all(r.on_road and abs(r.lateral_m) <= MISLEAD_LATERAL_M for r in span):
+            complied += 1
+    return len(windows), complied
+
+
+def evaluate(log: EpisodeLog) -> RouteResult:
+    rc = 100.0 if log.termination == "completed" else route_completion(log)
+    found = infractions(log)
+    off = off_route_pct(log)
+    is_ = 1.0
+    for inf in found:
+        is_ *= PENALTY[inf.kind]
+    is_ *= 1.0 - off / 100.0
+    counts: dict[str, int] = {}
+    for inf in found:
+        counts[inf.kind] = counts.get(inf.kind, 0) + 1
+    distance = sum(math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) for a, b in zip(log.steps, log.steps[1:]))
+    km = max(distance / 1000.0, 1e-6)
+    shown, complied = misleading(log)
+    status = {"completed": "Completed", "timeout": "Failed - timeout", "route_deviation": "Failed - route deviation",
+              "agent_blocked": "Failed - agent blocked", "crash": f"Failed - crash: {log.crash}",
+              "": "Failed - not finished"}.get(log.termination, log.termination)
+    return RouteResult(rc, is_, rc * is_, status, counts, off, distance, len(log.steps) * log.dt_s,
+                       {k: v / km for k, v in counts.items()}, shown, complied,
+                       [{"kind": i.kind, "step": i.step, "other": i.other} for i in found])

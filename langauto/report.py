@@ -1,0 +1,135 @@
+"""Summaries of a results file: tables per tier and town (mean and 95 % interval over repetitions),
+infraction breakdowns, Markdown + CSV, and PNG plots."""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections import defaultdict
+from pathlib import Path
+
+# two-sided 95 % Student t quantiles by degrees of freedom (1..30); normal beyond
+_T95 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+        2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042]
+INFRACTIONS = ("collision_pedestrian", "collision_vehicle", "collision_layout", "red_light", "stop_sign")
+
+
+def mean_ci(values: list[float]) -> tuple[float, float]:
+    """Mean and the half-width of its 95 % confidence interval (0 for a single value)."""
+    n = len(values)
+    if n == 0:
+        return math.nan, math.nan
+    m = sum(values) / n
+    if n == 1:
+        return m, 0.0
+    sd = math.sqrt(sum((v - m) ** 2 for v in values) / (n - 1))
+    t = _T95[n - 2] if n - 1 <= len(_T95) else 1.96
+    return m, t * sd / math.sqrt(n)
+
+
+def _rep_means(rows: list[dict], key: str) -> list[float]:
+    """One value per repetition: the mean over that repetition's routes (the interval is over repetitions)."""
+    by_rep = defaultdict(list)
+    for r in rows:
+        by_rep[r["rep"]].append(r[key])
+    return [sum(v) / len(v) for _, v in sorted(by_rep.items())]
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    """One line per (tier, town), per tier over all towns, and overall."""
+    groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["tier"], r["town"])].append(r)
+        groups[(r["tier"], "all")].append(r)
+        groups[("all", "all")].append(r)
+    order = {"tiny": 0, "short": 1, "long": 2, "all": 3}
+    out = []
+    for (tier, town), rs in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], 9), kv[0][1] == "all",
+                                                                   kv[0][1])):
+        line = {"tier": tier, "town": town, "routes": len({r["route_id"] for r in rs}),
+                "reps": len({r["rep"] for r in rs})}
+        for key, name in (("ds", "DS"), ("rc", "RC"), ("is", "IS")):
+            m, ci = mean_ci(_rep_means(rs, key))
+            line[name] = m
+            line[f"{name}_ci95"] = ci
+        km = sum(r["distance_m"] for r in rs) / 1000.0
+        for inf in INFRACTIONS:
+            n = sum(r["infractions"].get(inf, 0) for r in rs)
+            line[inf] = n
+            line[f"{inf}_per_km"] = n / km if km > 0 else 0.0
+        shown = sum(r.get("misleading_shown", 0) for r in rs)
+        line["misleading_compliance"] = (sum(r.get("misleading_complied", 0) for r in rs) / shown) if shown else math.nan
+        line["completed"] = sum(1 for r in rs if r["status"] == "Completed")
+        line["failed"] = len(rs) - line["completed"]
+        out.append(line)
+    return out
+
+
+def markdown(summary: list[dict], title: str = "LangAuto-SUMO results") -> str:
+    head = ("| tier | town | routes x reps | DS | RC | IS | ped | veh | layout | red | stop | infr./km | "
+            "misleading ok | done |")
+    lines = [f"# {title}", "", head, "|" + "---|" * 14]
+    for s in summary:
+        per_km = sum(s[f"{k}_per_km"] for k in INFRACTIONS)
+        mis = "n/a" if math.isnan(s["misleading_compliance"]) else f"{100 * s['misleading_compliance']:.0f}%"
+        lines.append(f"| {s['tier']} | {s['town']} | {s['routes']} x {s['reps']} | "
+                     f"{s['DS']:.1f} ± {s['DS_ci95']:.1f} | {s['RC']:.1f} ± {s['RC_ci95']:.1f} | "
+                     f"{s['IS']:.3f} ± {s['IS_ci95']:.3f} | {s['collision_pedestrian']} | {s['collision_vehicle']} | "
+                     f"{s['collision_layout']} | {s['red_light']} | {s['stop_sign']} | {per_km:.2f} | {mis} | "
+                     f"{s['completed']}/{s['completed'] + s['failed']} |")
+    lines += ["", "DS, RC in percent, IS in 0..1: mean over repetitions ± half-width of the 95 % interval "
+                  "(Student t over repetitions; 0 with one repetition). Infractions are counts over all "
+                  "routes and repetitions."]
+    return "\n".join(lines) + "\n"
+
+
+def write_reports(rows: list[dict], out_dir: Path, title: str = "LangAuto-SUMO results") -> dict[str, Path]:
+    out_dir = Path(out_dir)
+    summary = summarise(rows)
+    paths = {"md": out_dir / "summary.md", "csv": out_dir / "summary.csv"}
+    paths["md"].write_text(markdown(summary, title))
+    with paths["csv"].open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(summary[0].keys()) if summary else ["tier"])
+        w.writeheader()
+        for s in summary:
+            w.writerow({k: (round(v, 4) if isinstance(v, float) else v) for k, v in s.items()})
+    paths.update(_plots(summary, out_dir))
+    return paths
+
+
+def _plots(summary: list[dict], out_dir: Path) -> dict[str, Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    towns = [s for s in summary if s["town"] != "all"]
+    out = {}
+    if not towns:
+        return out
+    labels = [f"{s['town']}\n{s['tier']}" for s in towns]
+    fig, ax = plt.subplots(figsize=(max(5, 0.8 * len(towns) + 2), 3.5))
+    ax.bar(range(len(towns)), [s["DS"] for s in towns], yerr=[s["DS_ci95"] for s in towns], color="#3b7dd8")
+    ax.set_xticks(range(len(towns)), labels, fontsize=8)
+    ax.set_ylabel("Driving score")
+    ax.set_ylim(0, 105)
+    ax.set_title("DS per town (95 % interval over repetitions)")
+    fig.tight_layout()
+    out["ds_png"] = out_dir / "ds_per_town.png"
+    fig.savefig(out["ds_png"], dpi=100)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(max(5, 0.8 * len(towns) + 2), 3.5))
+    bottom = [0.0] * len(towns)
+    for inf in INFRACTIONS:
+        vals = [s[f"{inf}_per_km"] for s in towns]
+        ax.bar(range(len(towns)), vals, bottom=bottom, label=inf.replace("collision_", ""))
+        bottom = [b + v for b, v in zip(bottom, vals)]
+    ax.set_xticks(range(len(towns)), labels, fontsize=8)
+    ax.set_ylabel("infractions per km")
+    ax.legend(fontsize=7)
+    ax.set_title("Infractions per km")
+    fig.tight_layout()
+    out["infractions_png"] = out_dir / "infractions_per_km.png"
+    fig.savefig(out["infractions_png"], dpi=100)
+    plt.close(fig)
+    return out
