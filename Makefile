@@ -14,7 +14,7 @@ $(BIN)/.installed: pyproject.toml
 install: $(BIN)/.installed
 
 demo: install
-	$(BIN)/langauto demo
+	$(BIN)/langauto run --agent expert --tier tiny --towns Town01 Town02 --reps 1 --workers 2 --out out/demo
 
 test: install
 	$(BIN)/python -m pytest -q

@@ -217,8 +217,14 @@ AGENTS = {"expert": ExpertAgent, "baseline": BaselineAgent}
 
 
 def make_agent(name: str) -> Agent:
+    """An agent by name: expert, baseline, bevdriver, or any ``package.module:Class`` of your own."""
     if name in AGENTS:
         return AGENTS[name]()
+    if ":" in name:
+        from importlib import import_module
+
+        module, _, cls = name.partition(":")
+        return getattr(import_module(module), cls)()
     if name == "bevdriver":  # discovered lazily: langauto knows nothing of neural networks
         from importlib import import_module
 

@@ -47,6 +47,7 @@ class RunConfig:
     pedestrians: int = 40
     rig: str = "default"
     record_dir: str = ""  # write one rerun file per route and repetition here
+    render_sensors: bool = False  # render the rig every step even if the agent does not use it (timing)
     wall_timeout_s: float = 900.0  # a route whose process runs longer is killed and recorded as failed
 
     def __post_init__(self):
@@ -133,7 +134,7 @@ def run_route(route: Route, rep: int, cfg: RunConfig) -> tuple[dict, EpisodeLog]
                          route.end_s_m, spans, tuple(route.start_s_m + k for k in log.stop_lines))
         agent.reset(info)
         sensors = recorder = None
-        if agent.needs_sensors or cfg.record_dir:
+        if agent.needs_sensors or cfg.record_dir or cfg.render_sensors:
             from sumo_scenarios.sensors.render import Sensors
             from sumo_scenarios.sensors.rig import PRESETS
 
@@ -259,8 +260,9 @@ def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: i
         bar = tqdm(total=len(tasks), desc=f"{cfg.agent}", unit="route")
 
     def write(row: dict) -> None:
+        torn = results.exists() and results.stat().st_size > 0 and not results.read_bytes().endswith(b"\n")
         with results.open("a") as f:  # one line per finished route, flushed at once
-            f.write(json.dumps(row, sort_keys=True) + "\n")
+            f.write(("\n" if torn else "") + json.dumps(row, sort_keys=True) + "\n")  # after a line cut by a kill
             f.flush()
             os.fsync(f.fileno())
         if bar is not None:

@@ -251,7 +251,7 @@ def _event(table, source: str, where: str) -> Event:
     if not isinstance(table, dict):
         raise ScenarioError(source, where, "a table with a 'kind'", table)
     kind = table.get("kind")
-    if kind not in EVENT_KINDS:
+    if not isinstance(kind, str) or kind not in EVENT_KINDS:
         raise ScenarioError(source, f"{where}.kind", f"one of {', '.join(EVENT_KINDS)}", kind)
     return _build(EVENT_KINDS[kind], {k: v for k, v in table.items() if k != "kind"}, source, where)
 

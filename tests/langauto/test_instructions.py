@@ -1,0 +1,91 @@
+import random
+import re
+
+import pytest
+
+from langauto import language as L
+from langauto.instructions import PRESETS, InstructionConfig, Instructor, make_timeline
+from langauto.routes import default_route_file, load_routes
+
+pytestmark = pytest.mark.sumo
+
+
+def all_routes():
+    return [r for t in ("tiny", "short", "long") for r in load_routes(default_route_file(t))]
+
+
+def test_every_family_has_eight_paraphrases_and_ids_cover_0_to_64():
+    assert all(len(v) >= 8 for v in L.TEMPLATES.values())
+    assert all(len(v) >= 8 for v in L.NOTICES.values()) and all(len(v) >= 8 for v in L.OTHER.values())
+    ids = set()
+    rng = random.Random(0)
+    for fam in L.TEMPLATES:
+        slots = {"dir": "left", "x": 12, "road": "road", "hw": "enter", "until": "", "n": "first", "k": 1,
+                 "act": "turn left", "option": "LEFT", "act2": "go straight", "option2": "STRAIGHT"}
+        needed = set(re.findall(r"{(\w+)}", " ".join(L.TEMPLATES[fam]).lower()))
+        use = {k: v for k, v in slots.items() if k in needed or k in ("option", "option2", "k")}
+        if fam != "Turn-06":
+            use.pop("option2", None)
+        iid, text = L.phrase(fam, rng, **use)
+        ids.add(iid)
+        assert "{" not in text and "[x]" not in text
+    assert ids <= set(range(50)) and set(L.NOTICES) == set(range(50, 60)) and set(L.OTHER) == set(range(60, 65))
+
+
+def test_timelines_use_real_distances_and_no_placeholders():
+    for route in all_routes():
+        nav, mis = make_timeline(route, PRESETS["langauto"], 0)
+        for inst in list(nav) + list(mis.values()):
+            assert "[x]" not in inst.text and "{" not in inst.text
+            for m in re.finditer(r"(\d+) (?:metres|m)\b", inst.text):
+                # a distance instruction is given exactly that far before its manoeuvre (or is a stretch length)
+                assert 2 <= int(m.group(1)) <= 1200
+        assert all(a.start_s_m <= b.start_s_m for a, b in zip(nav, nav[1:]))
+
+
+def test_distance_is_the_true_distance_to_the_manoeuvre():
+    hits = 0
+    for route in all_routes():
+        nav, _ = make_timeline(route, InstructionConfig(distance_prob=1.0), 0)
+        for inst in nav:
+            m = re.search(r"(\d+) (?:metres|m)\b", inst.text)
+            if m and inst.family.startswith("Turn") and inst.family.endswith("d"):
+                turn = min((t for t in route.manoeuvres if t.is_turn and t.start_s_m >= inst.start_s_m - 0.5),
+                           key=lambda t: t.start_s_m)
+                assert turn.start_s_m - inst.start_s_m == pytest.approx(int(m.group(1)), abs=0.6)
+                hits += 1
+    assert hits > 10
+
+
+def test_no_mislead_preset_and_misleading_reasons():
+    route = load_routes(default_route_file("long"))[0]
+    _, none = make_timeline(route, PRESETS["no_mislead"], 0)
+    assert none == {}
+    _, many = make_timeline(route, InstructionConfig(misleading_prob=1.0), 0)
+    assert many and all(m.misleading and m.reason for m in many.values())
+
+
+def test_timeline_is_deterministic():
+    route = load_routes(default_route_file("short"))[3]
+    assert make_timeline(route, PRESETS["langauto"], 7) == make_timeline(route, PRESETS["langauto"], 7)
+    assert make_timeline(route, PRESETS["langauto"], 7) != make_timeline(route, PRESETS["langauto"], 8)
+
+
+def test_instructor_starts_then_follows_progress_and_opens_misleading_windows():
+    route = load_routes(default_route_file("long"))[0]
+    cfg = InstructionConfig(misleading_prob=1.0)
+    ins = Instructor(route, cfg, 0)
+    first = ins.step(0, route.start_s_m, None)
+    assert first.id == 60 and not first.misleading  # "start driving"
+    target = ins.timeline[0].start_s_m
+    shown = ins.step(1, target, None)
+    assert shown.misleading and shown.misleading_index == 0
+    after = ins.step(1 + cfg.misleading_steps, target, None)
+    assert not after.misleading and after.text == ins.timeline[0].text
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="misleading_prob"):
+        InstructionConfig(misleading_prob=1.5)
+    with pytest.raises(ValueError, match="unknown instruction keys"):
+        InstructionConfig.from_dict({"misleading": 0.1})

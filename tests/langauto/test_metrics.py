@@ -1,0 +1,131 @@
+"""LB-1.0 scoring on hand-made episode logs: a straight 100 m route along +x, one fixture per case."""
+
+import pytest
+
+from langauto.episode import EpisodeLog, StepRecord
+from langauto.metrics import PENALTY, evaluate, timeout_s
+
+ROUTE = [(float(x), 0.0) for x in range(101)]  # 101 waypoints, 1 m apart
+
+
+def log_of(xs, termination="completed", speed=5.0, per_step=None) -> EpisodeLog:
+    """A log whose ego sits at x = xs[k] (y = 0) at step k; ``per_step`` maps step -> StepRecord fields."""
+    per_step = per_step or {}
+    steps = []
+    for k, x in enumerate(xs):
+        fields = dict(step=k + 1, x_m=float(x), y_m=0.0, speed_mps=speed, edge_id="a_b", on_road=True)
+        fields.update(per_step.get(k, {}))
+        steps.append(StepRecord(**fields))
+    return EpisodeLog("r", "TownX", "tiny", 0, 1, 0.1, ROUTE, ["a_b"], [], [], steps, termination)
+
+
+def drive(to_x=100.0, step_m=0.5):
+    return [i * step_m for i in range(int(to_x / step_m) + 1)]
+
+
+@pytest.fixture
+def clean():
+    return log_of(drive())
+
+
+@pytest.fixture
+def pedestrian_hit():
+    return log_of(drive(), per_step={50: {"collisions": (("pedestrian", "ped3"),)}})
+
+
+@pytest.fixture
+def vehicle_hit_twice_within_5s():
+    return log_of(drive(), per_step={50: {"collisions": (("vehicle", "bg1"),)}, 80: {"collisions": (("vehicle", "bg1"),)}})
+
+
+@pytest.fixture
+def vehicle_hit_twice_apart():
+    return log_of(drive(), per_step={20: {"collisions": (("vehicle", "bg1"),)}, 150: {"collisions": (("vehicle", "bg1"),)}})
+
+
+@pytest.fixture
+def layout_and_red():
+    return log_of(drive(), per_step={30: {"collisions": (("static", "road_edge"),)}, 60: {"red_lights": ("j1",)}})
+
+
+def test_clean_route_scores_100(clean):
+    r = evaluate(clean)
+    assert (r.rc, r.is_, r.ds, r.status) == (100.0, 1.0, 100.0, "Completed")
+    assert r.infractions == {} and r.off_route_pct == 0.0
+    assert r.distance_m == pytest.approx(100.0)
+
+
+def test_pedestrian_collision_halves_is(pedestrian_hit):
+    r = evaluate(pedestrian_hit)
+    assert r.infractions == {"collision_pedestrian": 1} and r.is_ == PENALTY["collision_pedestrian"] == 0.5
+    assert r.ds == pytest.approx(50.0)
+    assert r.per_km["collision_pedestrian"] == pytest.approx(10.0)  # one in 100 m
+
+
+def test_same_actor_within_5s_counts_once(vehicle_hit_twice_within_5s):
+    assert evaluate(vehicle_hit_twice_within_5s).infractions == {"collision_vehicle": 1}
+
+
+def test_same_actor_after_5s_counts_twice(vehicle_hit_twice_apart):
+    r = evaluate(vehicle_hit_twice_apart)
+    assert r.infractions == {"collision_vehicle": 2} and r.is_ == pytest.approx(0.6 * 0.6)
+
+
+def test_layout_and_red_light_multiply(layout_and_red):
+    r = evaluate(layout_and_red)
+    assert r.infractions == {"collision_layout": 1, "red_light": 1}
+    assert r.is_ == pytest.approx(0.65 * 0.70) and r.ds == pytest.approx(100 * 0.65 * 0.70)
+
+
+def test_timeout_freezes_route_completion():
+    r = evaluate(log_of(drive(to_x=40.0), termination="timeout"))
+    assert r.status == "Failed - timeout"
+    assert r.rc == pytest.approx(100 * 41 / 101, abs=0.5)  # waypoints 0..40 passed
+    assert r.ds == pytest.approx(r.rc)
+
+
+def test_waypoints_pass_only_when_beyond_and_near():
+    beside = log_of([0.0] + [50.0] * 5, termination="timeout", per_step={k: {"y_m": 20.0} for k in range(1, 6)})
+    assert evaluate(beside).rc < 2.0  # 20 m to the side of the route passes nothing
+
+
+def test_off_route_scales_is():
+    xs = drive()
+    off = {k: {"edge_id": "x_y"} for k in range(100, 140)}  # 20 m of the 100 on another road
+    r = evaluate(log_of(xs, per_step=off))
+    assert r.off_route_pct == pytest.approx(20.0, abs=0.6)
+    assert r.is_ == pytest.approx(1 - r.off_route_pct / 100)
+
+
+def test_stop_sign_needs_a_stop_before_the_line():
+    ran = log_of(drive())
+    ran.stop_lines = [50]
+    assert evaluate(ran).infractions == {"stop_sign": 1}
+    stopped = log_of(drive(), per_step={k: {"speed_mps": 0.0} for k in (93, 94, 95)})  # x 46.5-47.5 m
+    stopped.stop_lines = [50]
+    assert evaluate(stopped).infractions == {}
+
+
+def test_misleading_compliance():
+    ok = log_of(drive(), per_step={k: {"misleading_index": 2} for k in range(40, 60)})
+    acted = log_of(drive(), per_step={k: {"misleading_index": 3, "lateral_m": 2.5 if k > 50 else 0.0} for k in range(40, 60)})
+    assert evaluate(ok).misleading_shown == 1 and evaluate(ok).misleading_complied == 1
+    assert evaluate(acted).misleading_shown == 1 and evaluate(acted).misleading_complied == 0
+
+
+def test_crash_and_deviation_statuses():
+    crash = log_of(drive(10.0), termination="crash")
+    crash.crash = "agent raised ValueError"
+    assert evaluate(crash).status == "Failed - crash: agent raised ValueError"
+    assert evaluate(log_of(drive(10.0), termination="route_deviation")).status == "Failed - route deviation"
+
+
+def test_timeout_budget():
+    assert timeout_s(100.0) == pytest.approx(85.0)
+
+
+def test_log_round_trips_through_json(layout_and_red):
+    import json
+
+    back = EpisodeLog.from_dict(json.loads(json.dumps(layout_and_red.as_dict())))
+    assert evaluate(back) == evaluate(layout_and_red)

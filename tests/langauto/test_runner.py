@@ -1,0 +1,69 @@
+import json
+
+import pytest
+
+from langauto.cli import main as cli
+from langauto.routes import default_route_file, load_routes
+from langauto.runner import TIMING_FIELDS, RunConfig, read_results, run_benchmark, run_route
+
+pytestmark = pytest.mark.sumo
+
+REQUIRED = {"route_id", "town", "tier", "rep", "ds", "rc", "is", "infractions", "status"}
+
+
+def tiny(towns=("Town01", "Town10")):
+    return [r for r in load_routes(default_route_file("tiny")) if r.town in towns]
+
+
+def strip_timing(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING_FIELDS} for r in rows]
+
+
+def test_expert_completes_a_tiny_route():
+    route = tiny(("Town01",))[0]
+    row, log = run_route(route, 0, RunConfig())
+    assert row["status"] == "Completed" and row["rc"] == 100.0 and row["ds"] >= 90.0
+    assert log.termination == "completed" and len(log.waypoints) == pytest.approx(route.length_m, abs=2)
+    assert any(s.instruction_id == 60 for s in log.steps)  # "start driving" first
+
+
+def test_results_written_resumed_and_deterministic_across_workers(tmp_path):
+    routes = tiny()[:3]
+    one = run_benchmark(routes, RunConfig(reps=1), tmp_path / "a", workers=1, progress=False)
+    assert len(one) == 3 and all(REQUIRED <= set(r) for r in one)
+    lines = (tmp_path / "a" / "results.jsonl").read_text().splitlines()
+    assert [json.loads(x)["route_id"] for x in lines] == sorted(r.id for r in routes)
+    two = run_benchmark(routes, RunConfig(reps=1), tmp_path / "b", workers=2, progress=False)
+    assert strip_timing(one) == strip_timing(two)
+    # resume: nothing left to do, nothing rerun
+    again = run_benchmark(routes, RunConfig(reps=1), tmp_path / "a", workers=1, progress=False)
+    assert again == one
+    # a kill loses at most the route in flight: drop one line (and leave half a line), resume redoes only it
+    path = tmp_path / "a" / "results.jsonl"
+    path.write_text("\n".join(lines[:2]) + '\n{"route_id": "Town10_ti')
+    redone = run_benchmark(routes, RunConfig(reps=1), tmp_path / "a", workers=1, progress=False)
+    assert strip_timing(redone) == strip_timing(one)
+    assert [r["wall_s"] for r in redone[:2]] == [r["wall_s"] for r in one[:2]]  # the first two were not rerun
+
+
+def test_a_crash_is_that_routes_failure_and_the_run_goes_on(tmp_path):
+    routes = tiny(("Town01",))
+    rows = run_benchmark(routes, RunConfig(agent="tests.langauto.agents_for_tests:RaisesAgent"), tmp_path,
+                         workers=2, progress=False)
+    assert [r["status"] for r in rows] == ["Failed - crash: RuntimeError: steering column fell off"] * 2
+    assert all("traceback" in r for r in rows)
+    died = run_benchmark(routes[:1], RunConfig(agent="tests.langauto.agents_for_tests:DiesAgent"), tmp_path / "d",
+                         workers=1, progress=False)
+    assert died[0]["status"].startswith("Failed - crash: process died (exit code 3)")
+
+
+def test_cli_run_prints_the_table_and_writes_reports(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert cli(["run", "--agent", "baseline", "--tier", "tiny", "--towns", "Town02", "--reps", "2", "--quiet",
+                "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| tiny | Town02 | 2 x 2 |" in printed
+    for name in ("results.jsonl", "summary.md", "summary.csv", "ds_per_town.png", "infractions_per_km.png"):
+        assert (out / name).exists()
+    rows = read_results(out / "results.jsonl")
+    assert len(rows) == 4 and {r["rep"] for r in rows} == {0, 1} and {r["agent"] for r in rows} == {"baseline"}
