@@ -143,6 +143,10 @@ class ExpertAgent(Agent):
         gap = self._gap(st, s)
         if gap is not None:
             target = min(target, self._stop_for(gap - 4.0))
+        for a, b in self.info.junction_spans_m:  # do not block the box: enter only with its crossings clear
+            if 0.0 < a - s < 8.0 and not self._walkers_clear(st, a - 3.0, b + 6.0):
+                target = min(target, self._stop_for(a - s - 1.0))
+                break
         throttle, brake = speed_control(target, e.speed_mps, self.params)
         return Control(steer, throttle, brake)
 
@@ -160,6 +164,24 @@ class ExpertAgent(Agent):
         seg = np.maximum(np.linalg.norm(np.diff(pts, axis=0), axis=1)[1:], 0.5)
         k = float(np.max(np.abs(np.diff(head)) / seg))
         return math.sqrt(2.2 / k) if k > 1e-3 else math.inf
+
+    def _walkers_clear(self, st, s0: float, s1: float, horizon_s: float = 5.0) -> bool:
+        """No pedestrian or cyclist on, or within ``horizon_s`` of walking onto, the path from s0 to s1."""
+        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        seg = path_xy[(path_s >= s0) & (path_s <= s1)]
+        if len(seg) == 0:
+            return True
+        for a in st.actors:
+            if a.kind == "vehicle":
+                continue
+            vx, vy = a.speed_mps * math.cos(a.yaw_rad), a.speed_mps * math.sin(a.yaw_rad)
+            for t in np.arange(0.0, horizon_s + 0.01, 0.5):
+                d = np.hypot(seg[:, 0] - (a.x_m + vx * t), seg[:, 1] - (a.y_m + vy * t))
+                if d.min() < st.ego.width_m / 2 + 0.8:
+                    return False
+                if a.speed_mps < 0.2:
+                    break
+        return True
 
     def _gap(self, st, s: float) -> float | None:
         """Path distance to the nearest actor that is, or will soon be, in the ego's corridor."""

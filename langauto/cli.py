@@ -166,6 +166,25 @@ def _run(args) -> int:
     return 0
 
 
+def _collect(args) -> int:
+    from langauto.collect import CollectConfig, collect
+    from langauto.routes import load_routes, training_routes
+    from towns import TOWN_NAMES
+
+    if args.routes:
+        routes = load_routes(Path(args.routes))
+    else:
+        routes = training_routes(tuple(args.towns or TOWN_NAMES), args.count, args.seed, args.split,
+                                 not args.no_holdout)
+    cfg = CollectConfig(rig=args.rig, max_frames=args.max_frames)
+    episodes = collect(routes, Path(args.out), cfg, workers=args.workers, split=args.split,
+                       progress=not args.quiet)
+    frames = sum(e["frames"] for e in episodes)
+    clips = sum(e["clips"] for e in episodes)
+    print(f"{args.out}: {len(episodes)} episodes, {frames} frames, {clips} instruction clips")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
     p = argparse.ArgumentParser(prog="langauto", description="LangAuto on SUMO", formatter_class=fmt)
@@ -226,6 +245,20 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--out", required=True, help="results folder (resumes what is already there)")
     run.set_defaults(func=_run)
+
+    co = sub.add_parser("collect", help="record a training dataset with the expert", formatter_class=fmt)
+    co.add_argument("--split", choices=["train", "val"], default="train")
+    co.add_argument("--towns", nargs="+", help="towns (default: all; training skips Town05)")
+    co.add_argument("--count", type=int, default=1, help="routes per town and tier")
+    co.add_argument("--routes", help="a route JSON instead of generated training routes")
+    co.add_argument("--seed", type=int, default=0)
+    co.add_argument("--no-holdout", action="store_true", help="let training use Town05")
+    co.add_argument("--rig", choices=["default", "lmdrive"], default="default")
+    co.add_argument("--max-frames", type=int, default=3000, help="per episode")
+    co.add_argument("--workers", type=int, default=2)
+    co.add_argument("--quiet", action="store_true")
+    co.add_argument("--out", required=True, help="dataset folder (resumes what is already there)")
+    co.set_defaults(func=_collect)
 
     sc = sub.add_parser("scenario", help="scenario files", formatter_class=fmt)
     ssub = sc.add_subparsers(dest="scenario_command", required=True)

@@ -67,3 +67,12 @@ def test_cli_run_prints_the_table_and_writes_reports(tmp_path, capsys):
         assert (out / name).exists()
     rows = read_results(out / "results.jsonl")
     assert len(rows) == 4 and {r["rep"] for r in rows} == {0, 1} and {r["agent"] for r in rows} == {"baseline"}
+
+
+@pytest.mark.slow
+def test_ray_backend_gives_the_local_results(tmp_path):
+    pytest.importorskip("ray")
+    routes = tiny(("Town02",))
+    local = run_benchmark(routes, RunConfig(), tmp_path / "local", workers=2, progress=False)
+    ray_rows = run_benchmark(routes, RunConfig(), tmp_path / "ray", workers=2, progress=False, backend="ray")
+    assert strip_timing(ray_rows) == strip_timing(local)

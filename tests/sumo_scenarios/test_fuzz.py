@@ -35,13 +35,13 @@ def _answers(fn, *args):
     assert isinstance(result, Scenario)
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=600, deadline=None, derandomize=True)
 @given(documents)
 def test_any_document_gets_a_scenario_or_a_clear_error(doc):
     _answers(parse_scenario, doc, "fuzz.toml")
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=400, deadline=None, derandomize=True)
 @given(st.integers(0, len(GOOD) - 1), st.integers(0, 12), st.text(max_size=6))
 def test_any_edit_of_a_good_file_gets_an_answer(pos, cut, insert):
     _answers(loads_scenario, GOOD[:pos] + insert + GOOD[pos + cut:], "edited.toml")

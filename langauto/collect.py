@@ -1,0 +1,299 @@
+"""The dataset recorder: the expert drives training routes and every 10 Hz frame is written.
+
+Layout of a dataset folder::
+
+    DIR/index.json                       episodes finished (route id, frames, split)
+    DIR/<route>/episode.json             written last: the episode is complete
+    DIR/<route>/clips.json               instruction clips and notices
+    DIR/<route>/frames/000042/           one folder per frame, renamed into place when complete
+        rgb_front.jpg rgb_left.jpg rgb_right.jpg rgb_rear.jpg
+        depth_front.png ... (uint16, centimetres)   semantic_front.png ... (CARLA class ids)
+        lidar.npy (float16, P x 4: x, y, z, intensity, ego frame)   lidar_semantic.npy (uint8)
+        birdview.png  detection.npy (float16, 20 x 20 x 7)
+        measurements.json  actors.json
+
+``measurements.json`` uses LMDrive's keys where they apply (x, y, theta, speed, target_speed,
+command, steer, throttle, brake, weather_id, is_junction, is_vehicle_present, ...,
+future_waypoints: 50 future positions in the ego frame). The expert drives with small steering
+disturbances (so the data shows recoveries); the recorded controls are the expert's own. An
+interrupted collection resumes: finished episodes are kept, a half-written one is redone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import random
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from langauto.agents import ExpertAgent, Observation, RouteInfo
+from langauto.instructions import Instructor
+from langauto.metrics import passed_waypoints
+from langauto.routes import Route
+from langauto.runner import RunConfig, _context, scenario_for
+from sumo_scenarios.ego import Control
+from sumo_scenarios.weather import weather_id
+
+FUTURE = 50  # future waypoints per frame (5 s at 10 Hz)
+CAMERAS_DEPTH = ("front", "left", "right")
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    rig: str = "default"
+    disturb_every_s: float = 8.0  # a steering disturbance about this often
+    disturb_s: float = 0.8  # lasting this long
+    disturb_steer: float = 0.12  # of this size (CARLA steer units)
+    min_clip_frames: int = 20  # 2 s
+    max_clip_frames: int = 200  # 20 s
+    misleading_clip_frames: tuple[int, int] = (32, 160)
+    jpeg_quality: int = 90
+    max_frames: int = 3000  # per episode
+
+
+def _road_option(route: Route, s: float) -> str:
+    return next((m.option for m in route.manoeuvres if m.start_s_m <= s < m.end_s_m), "LANEFOLLOW")
+
+
+def _to_ego(ego, x: float, y: float) -> tuple[float, float]:
+    c, s = math.cos(ego.yaw_rad), math.sin(ego.yaw_rad)
+    dx, dy = x - ego.x_m, y - ego.y_m
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+def _measurements(st, control: Control, expert: Control, route: Route, progress_s: float, frame, target_mps: float
+                  ) -> dict:
+    e = st.ego
+    light = next((lt for lt in st.lights if lt.distance_m <= 40.0), None)
+    near = [a for a in st.actors if math.hypot(a.x_m - e.x_m, a.y_m - e.y_m) < 20.0]
+    return {
+        "x": e.x_m, "y": e.y_m, "theta": e.yaw_rad, "speed": e.speed_mps, "target_speed": target_mps,
+        "command": _road_option(route, progress_s), "steer": expert.steer, "throttle": expert.throttle,
+        "brake": expert.brake, "applied_steer": control.steer, "applied_throttle": control.throttle,
+        "applied_brake": control.brake, "weather_id": weather_id(route.weather), "is_junction": e.edge_id.startswith(":"),
+        "is_vehicle_present": any(a.kind == "vehicle" for a in near),
+        "is_bike_present": any(a.kind == "cyclist" for a in near),
+        "is_pedestrian_present": any(a.kind == "pedestrian" for a in near),
+        "is_red_light_present": bool(light and light.state == "red"),
+        "is_stop_sign_present": bool(frame.labels.stop_sign),
+        "should_slow": bool(light and light.state in ("red", "yellow")) or any(
+            a.kind == "pedestrian" for a in near),
+        "should_brake": bool(expert.brake > 0.3), "affected_light": light.tls_id if light else "",
+        "affected_light_state": light.state if light else "none", "route_progress_m": progress_s,
+        "step": st.step, "time_s": st.time_s,
+    }
+
+
+def _actors(st, signals: dict[str, str]) -> dict:
+    e = st.ego
+    out = {"vehicles": [], "walkers": [], "lights": []}
+    for a in st.actors:
+        if math.hypot(a.x_m - e.x_m, a.y_m - e.y_m) > 50.0:
+            continue
+        fx, fy = _to_ego(e, a.x_m, a.y_m)
+        item = {"id": a.id, "kind": a.kind, "x": a.x_m, "y": a.y_m, "ego_x": fx, "ego_y": fy, "yaw": a.yaw_rad,
+                "speed": a.speed_mps, "vx": a.speed_mps * math.cos(a.yaw_rad), "vy": a.speed_mps * math.sin(a.yaw_rad),
+                "length": a.length_m, "width": a.width_m}
+        out["walkers" if a.kind == "pedestrian" else "vehicles"].append(item)
+    for lt in st.lights:
+        if lt.distance_m <= 70.0:
+            out["lights"].append({"id": lt.tls_id, "state": lt.state, "distance": lt.distance_m})
+    return out
+
+
+def _write_frame(folder: Path, frame, meas: dict, actors: dict, quality: int) -> None:
+    from PIL import Image
+
+    tmp = folder.with_name(folder.name + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    for name, cam in frame.cameras.items():
+        Image.fromarray(cam.rgb).save(tmp / f"rgb_{name}.jpg", quality=quality)
+        if name in CAMERAS_DEPTH:
+            depth_cm = np.clip(cam.depth_m * 100.0, 0, 65535).astype(np.uint16)
+            Image.fromarray(depth_cm).save(tmp / f"depth_{name}.png")
+            Image.fromarray(cam.semantic).save(tmp / f"semantic_{name}.png")
+    np.save(tmp / "lidar.npy", frame.lidar.astype(np.float16))
+    np.save(tmp / "lidar_semantic.npy", frame.lidar_semantic.astype(np.uint8))
+    np.save(tmp / "detection.npy", frame.labels.detection.astype(np.float16))
+    Image.fromarray(frame.labels.bev).save(tmp / "birdview.png")
+    (tmp / "measurements.json").write_text(json.dumps(meas))
+    (tmp / "actors.json").write_text(json.dumps(actors))
+    tmp.rename(folder)  # atomic: a frame folder is either complete or absent
+
+
+def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfig(),
+                  run_cfg: RunConfig = RunConfig(), split: str = "train") -> dict:
+    """Drive and record one route; returns its episode summary. Skips a route already complete."""
+    from sumo_scenarios.sensors.render import Sensors
+    from sumo_scenarios.sensors.rig import PRESETS
+    from sumo_scenarios.sim import DT_S, World
+
+    ep_dir = Path(out_dir) / route.id
+    done = ep_dir / "episode.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    if ep_dir.exists():
+        shutil.rmtree(ep_dir)  # a half-written episode is collected again from the start
+    (ep_dir / "frames").mkdir(parents=True)
+    sc = scenario_for(route, 0, run_cfg)
+    rng = random.Random(f"{sc.seed}:disturbances")
+    t0 = time.perf_counter()
+    with World(sc, route=route.edges, start_s_m=route.start_s_m) as world:
+        st = world.start()
+        path = world.route_path
+        keep = (path.s_m >= route.start_s_m) & (path.s_m <= route.end_s_m)
+        waypoints = path.xy[keep]
+        expert = ExpertAgent()
+        spans = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "junction")
+        expert.reset(RouteInfo(route.id, route.town, route.weather, route.length_m, path.xy, path.s_m,
+                               route.start_s_m, route.end_s_m, spans))
+        instructor = Instructor(route, run_cfg.instructions, sc.seed, _context(world))
+        sensors = Sensors(world.files, PRESETS[cfg.rig], sc.weather, sc.seed)
+        pending: list[tuple] = []  # frames waiting for their future waypoints
+        shown_log, passed, disturb_until, disturb = [], 0, -1, 0.0
+        next_disturb = int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S)
+        n_frames = 0
+        for step in range(cfg.max_frames):
+            progress = route.start_s_m + passed
+            shown = instructor.step(step, progress, st)
+            shown_log.append(shown)
+            frame = sensors.render(st, world.signal_states())
+            intended = expert.act(Observation(step, st.time_s, st.ego.speed_mps, shown.text, shown.id, shown.notice,
+                                              None, st))
+            if step == next_disturb:
+                disturb_until = step + int(cfg.disturb_s / DT_S)
+                disturb = rng.choice([-1.0, 1.0]) * cfg.disturb_steer
+                next_disturb = step + int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S)
+            applied = dataclasses.replace(intended, steer=intended.steer + disturb) if step < disturb_until else intended
+            meas = _measurements(st, applied, intended, route, progress, frame, expert.cruise_mps)
+            pending.append((step, frame, meas, _actors(st, world.signal_states())))
+            st = world.step(applied)
+            passed = passed_waypoints(waypoints, np.array([st.ego.x_m, st.ego.y_m]), passed)
+            _flush(pending, ep_dir, cfg, final=False)
+            n_frames += 1
+            if passed >= len(waypoints) - 2:
+                break
+        _flush(pending, ep_dir, cfg, final=True)
+    clips = _clips(instructor, shown_log, cfg)
+    (ep_dir / "clips.json").write_text(json.dumps(clips, indent=1))
+    summary = {"route_id": route.id, "town": route.town, "weather": route.weather, "split": split,
+               "frames": n_frames, "clips": len(clips["clips"]), "seconds": round(time.perf_counter() - t0, 2),
+               "completed": passed >= len(waypoints) - 2}
+    done.write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def _flush(pending: list, ep_dir: Path, cfg: CollectConfig, final: bool) -> None:
+    """Write every pending frame whose 50 future positions are known (all of them at the end)."""
+    while pending and (final or len(pending) > FUTURE):
+        step, frame, meas, actors = pending.pop(0)
+        future = []
+        for k in range(FUTURE):  # the next 50 positions (the last one repeated at the episode's end)
+            src = pending[min(k, len(pending) - 1)][2] if pending else meas
+            future.append(_to_ego_xy(meas["theta"], src["x"] - meas["x"], src["y"] - meas["y"]))
+        meas["future_waypoints"] = future
+        _write_frame(ep_dir / "frames" / f"{step:06d}", frame, meas, actors, cfg.jpeg_quality)
+
+
+def _to_ego_xy(theta: float, dx: float, dy: float) -> tuple[float, float]:
+    c, s = math.cos(theta), math.sin(theta)
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+def _clips(instructor: Instructor, shown_log: list, cfg: CollectConfig) -> dict:
+    """Instruction clips (2-20 s, one instruction each) and notices, from what was shown."""
+    clips, notices = [], []
+    n = len(shown_log)
+    first_nav: dict[int, int] = {}
+    for k, sh in enumerate(shown_log):
+        if sh.nav_index >= 0 and sh.nav_index not in first_nav and not sh.misleading:
+            first_nav[sh.nav_index] = k
+        if sh.notice and (k == 0 or shown_log[k - 1].notice != sh.notice):
+            notices.append({"frame": k, "id": sh.notice_id, "text": sh.notice})
+    starts = sorted(first_nav.items(), key=lambda kv: kv[1])
+    for i, (idx, k0) in enumerate(starts):
+        k1 = starts[i + 1][1] if i + 1 < len(starts) else n
+        k1 = min(k1, k0 + cfg.max_clip_frames)
+        if k1 - k0 >= cfg.min_clip_frames:
+            inst = instructor.timeline[idx]
+            clips.append({"start": k0, "end": k1 - 1, "text": inst.text, "id": inst.id, "family": inst.family,
+                          "misleading": False})
+    k = 0
+    while k < n:
+        sh = shown_log[k]
+        if sh.misleading:
+            lo, _hi = cfg.misleading_clip_frames
+            end = min(n, k + lo)
+            m = instructor.misleading[sh.misleading_index]  # ordinary expert driving: the target is "ignore it"
+            if end - k >= lo:
+                clips.append({"start": k, "end": end - 1, "text": m.text, "id": m.id, "family": m.family,
+                              "misleading": True, "reason": m.reason})
+            while k < n and shown_log[k].misleading:
+                k += 1
+        k += 1
+    if n >= cfg.min_clip_frames and shown_log and shown_log[0].nav_index < 0:
+        k1 = next((k for k, sh in enumerate(shown_log) if sh.nav_index >= 0), n)
+        if k1 >= cfg.min_clip_frames:
+            clips.append({"start": 0, "end": min(k1, cfg.max_clip_frames) - 1, "text": instructor.start_text,
+                          "id": instructor.start_id, "family": "Other", "misleading": False})
+    clips.sort(key=lambda c: (c["start"], c["misleading"]))
+    return {"clips": clips, "notices": notices, "frames": n}
+
+
+def write_index(out_dir: Path) -> list[dict]:
+    eps = [json.loads(p.read_text()) for p in sorted(Path(out_dir).glob("*/episode.json"))]
+    (Path(out_dir) / "index.json").write_text(json.dumps(eps, indent=1))
+    return eps
+
+
+def _collect_child(route_d: dict, out_dir: str, cfg_d: dict, split: str) -> dict:
+    import os
+
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    route = Route.from_dict(route_d)
+    cfg = CollectConfig(**{**cfg_d, "misleading_clip_frames": tuple(cfg_d["misleading_clip_frames"])})
+    try:
+        return collect_route(route, Path(out_dir), cfg, split=split)
+    except Exception as exc:  # one route's failure does not stop the collection
+        return {"route_id": route.id, "failed": f"{type(exc).__name__}: {exc}"}
+
+
+def collect(routes: list[Route], out_dir: Path, cfg: CollectConfig = CollectConfig(), workers: int = 1,
+            split: str = "train", progress: bool = True) -> list[dict]:
+    """Collect every route not yet complete in ``out_dir``, each in a fresh process."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    todo = [r for r in routes if not (out_dir / r.id / "episode.json").exists()]
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc="collect", unit="route")
+    ctx = multiprocessing.get_context("spawn")
+    failures = []
+    with ProcessPoolExecutor(max(1, workers), mp_context=ctx, max_tasks_per_child=1) as pool:
+        futures = [pool.submit(_collect_child, r.as_dict(), str(out_dir), dataclasses.asdict(cfg), split)
+                   for r in todo]
+        for f in futures:
+            res = f.result()
+            if "failed" in res:
+                failures.append(res)
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    if failures:
+        (out_dir / "failed.json").write_text(json.dumps(failures, indent=1))
+    return write_index(out_dir)

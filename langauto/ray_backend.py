@@ -1,0 +1,56 @@
+"""Routes as Ray tasks: ``langauto run --backend ray [--address ...]``.
+
+Each task runs one route in a Ray worker process that is not reused (``max_calls=1``: libsumo is
+one simulation per process), returns its result row, and the driver writes it the moment it
+arrives, as the local pool does. A task that raises or whose worker dies becomes that route's
+failure. Without ``--address`` a local Ray instance with ``workers`` CPUs is started and stopped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+
+def _task(route_d: dict, rep: int, cfg_d: dict) -> dict:
+    import os
+    import traceback
+
+    from langauto.routes import Route
+    from langauto.runner import _cfg_from_dict, failure_row, run_route
+
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    route, cfg = Route.from_dict(route_d), _cfg_from_dict(cfg_d)
+    try:
+        return run_route(route, rep, cfg)[0]
+    except Exception as exc:
+        row = failure_row(route, rep, cfg, f"{type(exc).__name__}: {exc}".splitlines()[0][:300])
+        row["traceback"] = traceback.format_exc()[-2000:]
+        return row
+
+
+def run_with_ray(tasks: list, cfg, workers: int, address: str | None, write: Callable[[dict], None]) -> None:
+    import ray
+
+    from langauto.runner import _cfg_to_dict, failure_row
+
+    started = not ray.is_initialized()
+    if started:
+        kwargs = {"address": address} if address else {"num_cpus": max(1, workers)}
+        ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, **kwargs)
+    try:
+        remote = ray.remote(num_cpus=1, max_calls=1, max_retries=0)(_task)
+        cfg_d = _cfg_to_dict(cfg)
+        refs = {remote.remote(route.as_dict(), rep, cfg_d): (route, rep) for route, rep in tasks}
+        while refs:
+            done, _ = ray.wait(list(refs), num_returns=1)
+            for ref in done:
+                route, rep = refs.pop(ref)
+                try:
+                    row = ray.get(ref)
+                except Exception as exc:  # the worker died (a libsumo crash, a kill)
+                    row = failure_row(route, rep, cfg, f"ray task failed: {type(exc).__name__}")
+                write(row)
+    finally:
+        if started:
+            ray.shutdown()

@@ -1,0 +1,84 @@
+"""The recorder writes a dataset the Dataset class reads back; interrupted collections resume."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from langauto.collect import CollectConfig, collect, collect_route
+from langauto.routes import generate
+
+pytestmark = [pytest.mark.sumo, pytest.mark.render]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ds")
+    routes = generate("Town01", "tiny", 2, 3)
+    collect(routes, root, CollectConfig(max_frames=90), workers=2, progress=False)
+    return root, routes
+
+
+def test_frames_have_every_file_and_the_measurements(dataset):
+    root, routes = dataset
+    index = json.loads((root / "index.json").read_text())
+    assert [e["route_id"] for e in index] == sorted(r.id for r in routes)
+    frame = root / routes[0].id / "frames" / "000010"
+    names = {p.name for p in frame.iterdir()}
+    assert {"rgb_front.jpg", "rgb_left.jpg", "rgb_right.jpg", "rgb_rear.jpg", "depth_front.png", "semantic_left.png",
+            "lidar.npy", "lidar_semantic.npy", "detection.npy", "birdview.png", "measurements.json",
+            "actors.json"} <= names
+    meas = json.loads((frame / "measurements.json").read_text())
+    for key in ("x", "y", "theta", "speed", "target_speed", "command", "steer", "throttle", "brake", "weather_id",
+                "is_junction", "is_vehicle_present", "is_pedestrian_present", "is_red_light_present",
+                "should_brake", "future_waypoints"):
+        assert key in meas
+    assert len(meas["future_waypoints"]) == 50
+    assert np.load(frame / "lidar.npy").dtype == np.float16
+    assert not list((root / routes[0].id / "frames").glob("*.tmp"))
+
+
+def test_future_waypoints_are_where_the_ego_went(dataset):
+    root, routes = dataset
+    frames = root / routes[0].id / "frames"
+    a = json.loads((frames / "000020" / "measurements.json").read_text())
+    b = json.loads((frames / "000030" / "measurements.json").read_text())
+    c, s = np.cos(a["theta"]), np.sin(a["theta"])
+    dx, dy = b["x"] - a["x"], b["y"] - a["y"]
+    assert a["future_waypoints"][9] == pytest.approx((c * dx + s * dy, -s * dx + c * dy), abs=1e-6)
+
+
+def test_clip_index_has_real_instructions(dataset):
+    root, routes = dataset
+    clips = json.loads((root / routes[0].id / "clips.json").read_text())["clips"]
+    assert clips and all(2 <= (c["end"] - c["start"] + 1) / 10 <= 20 for c in clips)
+    assert all("[x]" not in c["text"] and "{" not in c["text"] for c in clips)
+
+
+def test_dataset_reads_clips_into_tensors(dataset):
+    torch = pytest.importorskip("torch")
+    from bevdriver.data import ClipDataset
+
+    root, _ = dataset
+    ds = ClipDataset(root, history=40, lidar_points=2048)
+    assert len(ds) >= 2
+    item = ds[0]
+    t = item["rgb"].shape[0]
+    assert 1 <= t <= 40 and item["rgb"].shape[1:] == (4, 3, 120, 160) and item["rgb"].dtype == torch.uint8
+    assert item["lidar"].shape == (t, 2048, 4) and item["waypoints"].shape == (5, 2)
+    assert item["completed"].tolist() == [0] * (t - 1) + [1]
+    assert isinstance(item["instruction"], str) and item["instruction"]
+
+
+def test_an_interrupted_collection_resumes(dataset, tmp_path):
+    root, routes = dataset
+    copy = tmp_path / "ds"
+    shutil.copytree(root, copy)
+    (copy / routes[1].id / "episode.json").unlink()  # as if killed mid-episode
+    before = (copy / routes[0].id / "episode.json").stat().st_mtime_ns
+    collect(routes, copy, CollectConfig(max_frames=90), workers=1, progress=False)
+    assert (copy / routes[1].id / "episode.json").exists()
+    assert (copy / routes[0].id / "episode.json").stat().st_mtime_ns == before  # the finished one is kept
+    again = collect_route(routes[0], copy, CollectConfig(max_frames=90))
+    assert again["frames"] == json.loads((root / routes[0].id / "episode.json").read_text())["frames"]
