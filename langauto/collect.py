@@ -34,7 +34,7 @@ import numpy as np
 
 from langauto.agents import ExpertAgent, Observation, RouteInfo
 from langauto.instructions import Instructor
-from langauto.metrics import passed_waypoints
+from langauto.metrics import deviated, passed_waypoints
 from langauto.routes import Route
 from langauto.runner import RunConfig, _context, scenario_for
 from sumo_scenarios.ego import Control
@@ -55,6 +55,7 @@ class CollectConfig:
     misleading_clip_frames: tuple[int, int] = (32, 160)
     jpeg_quality: int = 90
     max_frames: int = 3000  # per episode
+    max_stopped_s: float = 60.0  # an episode ends after standing this long (a jam teaches nothing more)
 
 
 def _road_option(route: Route, s: float) -> str:
@@ -160,7 +161,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
         pending: list[tuple] = []  # frames waiting for their future waypoints
         shown_log, passed, disturb_until, disturb = [], 0, -1, 0.0
         next_disturb = int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S)
-        n_frames = 0
+        n_frames, stopped = 0, 0
         for step in range(cfg.max_frames):
             progress = route.start_s_m + passed
             shown = instructor.step(step, progress, st)
@@ -179,7 +180,9 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
             passed = passed_waypoints(waypoints, np.array([st.ego.x_m, st.ego.y_m]), passed)
             _flush(pending, ep_dir, cfg, final=False)
             n_frames += 1
-            if passed >= len(waypoints) - 2:
+            stopped = stopped + 1 if st.ego.speed_mps < 0.1 else 0
+            if passed >= len(waypoints) - 2 or stopped * DT_S > cfg.max_stopped_s or deviated(
+                    waypoints, passed, np.array([st.ego.x_m, st.ego.y_m])):
                 break
         _flush(pending, ep_dir, cfg, final=True)
     clips = _clips(instructor, shown_log, cfg)
@@ -255,10 +258,6 @@ def write_index(out_dir: Path) -> list[dict]:
 
 
 def _collect_child(route_d: dict, out_dir: str, cfg_d: dict, split: str) -> dict:
-    import os
-
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
     route = Route.from_dict(route_d)
     cfg = CollectConfig(**{**cfg_d, "misleading_clip_frames": tuple(cfg_d["misleading_clip_frames"])})
     try:
@@ -273,6 +272,9 @@ def collect(routes: list[Route], out_dir: Path, cfg: CollectConfig = CollectConf
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
+    from langauto.runner import single_threaded_children
+
+    single_threaded_children()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     todo = [r for r in routes if not (out_dir / r.id / "episode.json").exists()]

@@ -12,14 +12,11 @@ from collections.abc import Callable
 
 
 def _task(route_d: dict, rep: int, cfg_d: dict) -> dict:
-    import os
     import traceback
 
     from langauto.routes import Route
     from langauto.runner import _cfg_from_dict, failure_row, run_route
 
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
     route, cfg = Route.from_dict(route_d), _cfg_from_dict(cfg_d)
     try:
         return run_route(route, rep, cfg)[0]
@@ -34,6 +31,9 @@ def run_with_ray(tasks: list, cfg, workers: int, address: str | None, write: Cal
 
     from langauto.runner import _cfg_to_dict, failure_row
 
+    from langauto.runner import single_threaded_children
+
+    single_threaded_children()  # Ray's local workers inherit the driver's environment
     started = not ray.is_initialized()
     if started:
         kwargs = {"address": address} if address else {"num_cpus": max(1, workers)}

@@ -209,8 +209,6 @@ def failure_row(route: Route, rep: int, cfg: RunConfig, why: str, wall_s: float 
 
 def _child(route_d: dict, rep: int, cfg_d: dict, out: multiprocessing.Queue) -> None:
     """Runs in a fresh process: one route, one result (or the traceback) on the queue."""
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
     route = Route.from_dict(route_d)
     cfg = _cfg_from_dict(cfg_d)
     try:
@@ -284,7 +282,14 @@ def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: i
     return rows
 
 
+def single_threaded_children() -> None:
+    """Children get one BLAS/OpenMP thread: set before they start, since they load numpy on import."""
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
 def _run_local(tasks, cfg: RunConfig, workers: int, write) -> None:
+    single_threaded_children()
     ctx = multiprocessing.get_context("spawn")
     out: multiprocessing.Queue = ctx.Queue()
     pending = list(tasks)
