@@ -21,3 +21,14 @@ class DiesAgent(ExpertAgent):
         if obs.step == 10:
             os._exit(3)  # as if libsumo segfaulted
         return super().act(obs)
+
+
+class HangsAgent(ExpertAgent):
+    name = "hangs"
+
+    def act(self, obs):
+        if obs.step == 5:
+            import time
+
+            time.sleep(120)  # as if the simulator hung
+        return super().act(obs)

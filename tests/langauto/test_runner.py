@@ -76,3 +76,25 @@ def test_ray_backend_gives_the_local_results(tmp_path):
     local = run_benchmark(routes, RunConfig(), tmp_path / "local", workers=2, progress=False)
     ray_rows = run_benchmark(routes, RunConfig(), tmp_path / "ray", workers=2, progress=False, backend="ray")
     assert strip_timing(ray_rows) == strip_timing(local)
+
+
+def test_a_hung_route_is_killed_and_recorded(tmp_path):
+    routes = tiny(("Town01",))[:1]
+    cfg = RunConfig(agent="tests.langauto.agents_for_tests:HangsAgent", wall_timeout_s=8.0)
+    rows = run_benchmark(routes, cfg, tmp_path, workers=1, progress=False)
+    assert rows[0]["status"] == "Failed - crash: process timeout after 8 s"
+
+
+@pytest.mark.render
+def test_record_writes_one_verified_rrd_per_route(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "run"
+    assert cli(["run", "--tier", "tiny", "--towns", "Town03", "--record", "--quiet", "--out", str(out)]) == 0
+    rrds = sorted((out / "recordings").glob("*.rrd"))
+    assert [p.name for p in rrds] == ["Town03_tiny_00_rep0.rrd", "Town03_tiny_01_rep0.rrd"]
+    exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    assert subprocess.run([exe, "rrd", "verify", *map(str, rrds)], capture_output=True).returncode == 0
