@@ -36,7 +36,7 @@ from langauto.agents import ExpertAgent, Observation, RouteInfo
 from langauto.instructions import Instructor
 from langauto.metrics import deviated, passed_waypoints
 from langauto.routes import Route
-from langauto.runner import RunConfig, _context, scenario_for
+from langauto.runner import RunConfig, instruction_context, scenario_for
 from sumo_scenarios.ego import Control
 from sumo_scenarios.weather import weather_id
 
@@ -156,7 +156,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
         spans = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "junction")
         expert.reset(RouteInfo(route.id, route.town, route.weather, route.length_m, path.xy, path.s_m,
                                route.start_s_m, route.end_s_m, spans))
-        instructor = Instructor(route, run_cfg.instructions, sc.seed, _context(world))
+        instructor = Instructor(route, run_cfg.instructions, sc.seed, instruction_context(world))
         sensors = Sensors(world.files, PRESETS[cfg.rig], sc.weather, sc.seed)
         pending: list[tuple] = []  # frames waiting for their future waypoints
         shown_log, passed, disturb_until, disturb = [], 0, -1, 0.0

@@ -67,7 +67,7 @@ def scenario_for(route: Route, rep: int, cfg: RunConfig) -> Scenario:
                     pedestrians=PedestrianSpec(count=cfg.pedestrians), source=f"route {route.id}")
 
 
-def _context(world: World) -> dict:
+def instruction_context(world: World) -> dict:
     """Questions the instruction timeline asks about the network at a route position."""
     plan = world.plan
     infos = {e.id: e for e in edge_infos(world.files.net)}
@@ -127,7 +127,7 @@ def run_route(route: Route, rep: int, cfg: RunConfig) -> tuple[dict, EpisodeLog]
         nodes = sorted({s.node_id for s in world.plan.steps if s.kind == "junction"})
         log = EpisodeLog(route.id, route.town, route.tier, rep, sc.seed, DT_S, [tuple(w) for w in waypoints.tolist()],
                          list(route.edges), nodes, _stop_lines(world, route, waypoints))
-        instructor = Instructor(route, cfg.instructions, sc.seed, _context(world))
+        instructor = Instructor(route, cfg.instructions, sc.seed, instruction_context(world))
         spans = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "junction")
         info = RouteInfo(route.id, route.town, route.weather, route.length_m,
                          *((path.xy, path.s_m) if agent.privileged else (None, None)), route.start_s_m,
