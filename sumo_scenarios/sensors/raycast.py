@@ -42,7 +42,6 @@ class StaticCaster:
 
     def __init__(self, tris: np.ndarray, sem: np.ndarray, rgb: np.ndarray, lamp: np.ndarray):
         rtcore_scene, mesh_construction = require_embree()
-        self._rtcore, self._mesh = rtcore_scene, mesh_construction
         self.scene = rtcore_scene.EmbreeScene()
         mesh_construction.TriangleMesh(self.scene, np.ascontiguousarray(tris, dtype=np.float32))
         self.sem, self.rgb, self.lamp = sem, rgb, lamp

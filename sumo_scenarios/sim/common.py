@@ -9,7 +9,6 @@ STEPS_PER_S = 10  # time_s = step / STEPS_PER_S, exact in decimal
 EGO_ID = "ego"
 LIGHT_RANGE_M = 150.0  # lights further ahead on the route are not reported
 MAP_TOLERANCE_M = 1.5  # SUMO's mapped ego position may differ this much from ours before it is re-mapped freely
-ROUTE_STEP_M = 1.0  # spacing of the route centreline's points (the leaderboard's 1 m)
 PEDESTRIAN_BOX_M = (0.5, 0.6)  # length, width of a walking person's footprint
 # libsumo variable ids used in subscriptions (pos is VAR_POSITION3D: x, y, z)
 VAR = dict(pos=0x39, angle=0x43, speed=0x40, length=0x44, width=0x4D, vclass=0x49, road=0x50, lane=0x52,
