@@ -175,12 +175,12 @@ class ExpertAgent(Agent):
             if a.kind == "vehicle":
                 continue
             vx, vy = a.speed_mps * math.cos(a.yaw_rad), a.speed_mps * math.sin(a.yaw_rad)
-            for t in np.arange(0.0, horizon_s + 0.01, 0.5):
+            moving = a.speed_mps >= 0.2
+            for t in np.arange(0.0, horizon_s + 0.01, 0.5) if moving else (0.0,):
                 d = np.hypot(seg[:, 0] - (a.x_m + vx * t), seg[:, 1] - (a.y_m + vy * t))
-                if d.min() < st.ego.width_m / 2 + 0.8:
+                # someone waiting at the kerb waits for us: only a walker on our path stops us there
+                if d.min() < st.ego.width_m / 2 + (0.8 if moving else 0.2):
                     return False
-                if a.speed_mps < 0.2:
-                    break
         return True
 
     def _gap(self, st, s: float) -> float | None:
