@@ -8,7 +8,7 @@ before the clip's start are not used), with
 - ``speed``: (T,) float32 m/s
 - ``waypoints``: (5, 2) float32, the ego's positions 0.5 s, 1.0 s, ... 2.5 s after the last frame,
   in the last frame's ego frame (x forward, y left, metres)
-- ``completed``: (T,) int64, 1 on the clip's last frame (the instruction is done there), else 0
+- ``completed``: (T,) int64, 1 on the clip's last frame when the instruction is done there, else 0
 - ``instruction``: the text exactly as the harness showed it (the same vocabulary at evaluation);
   ``instruction_id``, ``misleading``
 """
@@ -65,6 +65,7 @@ class ClipDataset(Dataset):
         future = frames[-1][2]["future_waypoints"]  # 50 x (x, y), last frame's ego frame
         waypoints = torch.tensor([future[k - 1] for k in WAYPOINT_STEPS], dtype=torch.float32)  # (5, 2)
         completed = torch.zeros(len(frames), dtype=torch.long)  # (T,)
-        completed[-1] = 1
+        if clip.get("completed", True):  # not when the clip was cut by the 20 s cap or the episode's end
+            completed[-1] = 1
         return {"rgb": rgb, "lidar": lidar, "speed": speed, "waypoints": waypoints, "completed": completed,
                 "instruction": clip["text"], "instruction_id": clip["id"], "misleading": clip["misleading"]}

@@ -36,7 +36,7 @@ from langauto.agents import ExpertAgent, Observation, RouteInfo
 from langauto.instructions import Instructor
 from langauto.metrics import deviated, passed_waypoints
 from langauto.routes import Route
-from langauto.runner import RunConfig, instruction_context, scenario_for
+from langauto.runner import RunConfig, instruction_context, scenario_for, stop_lines
 from sumo_scenarios.ego import Control
 from sumo_scenarios.weather import weather_id
 
@@ -152,10 +152,12 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
         path = world.route_path
         keep = (path.s_m >= route.start_s_m) & (path.s_m <= route.end_s_m)
         waypoints = path.xy[keep]
+        wp_s = path.s_m[keep]
         expert = ExpertAgent()
         spans = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "junction")
+        lines = tuple(float(wp_s[k]) for k in stop_lines(world, waypoints))
         expert.reset(RouteInfo(route.id, route.town, route.weather, route.length_m, path.xy, path.s_m,
-                               route.start_s_m, route.end_s_m, spans))
+                               route.start_s_m, route.end_s_m, spans, lines))
         instructor = Instructor(route, run_cfg.instructions, sc.seed, instruction_context(world))
         sensors = Sensors(world.files, PRESETS[cfg.rig], sc.weather, sc.seed)
         pending: list[tuple] = []  # frames waiting for their future waypoints
@@ -163,7 +165,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
         next_disturb = int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S)
         n_frames, stopped = 0, 0
         for step in range(cfg.max_frames):
-            progress = route.start_s_m + passed
+            progress = float(wp_s[min(passed, len(wp_s) - 1)])
             shown = instructor.step(step, progress, st)
             shown_log.append(shown)
             frame = sensors.render(st, world.signal_states())
@@ -185,7 +187,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
                     waypoints, passed, np.array([st.ego.x_m, st.ego.y_m])):
                 break
         _flush(pending, ep_dir, cfg, final=True)
-    clips = _clips(instructor, shown_log, cfg)
+    clips = _clips(instructor, shown_log, cfg, route_done=passed >= len(waypoints) - 2)
     (ep_dir / "clips.json").write_text(json.dumps(clips, indent=1))
     summary = {"route_id": route.id, "town": route.town, "weather": route.weather, "split": split,
                "frames": n_frames, "clips": len(clips["clips"]), "seconds": round(time.perf_counter() - t0, 2),
@@ -211,42 +213,51 @@ def _to_ego_xy(theta: float, dx: float, dy: float) -> tuple[float, float]:
     return c * dx + s * dy, -s * dx + c * dy
 
 
-def _clips(instructor: Instructor, shown_log: list, cfg: CollectConfig) -> dict:
-    """Instruction clips (2-20 s, one instruction each) and notices, from what was shown."""
+def _clips(instructor: Instructor, shown_log: list, cfg: CollectConfig, route_done: bool) -> dict:
+    """Instruction clips (2-20 s, one instruction each) and notices, from what was shown.
+
+    A navigation clip runs from the frame its instruction first shows to the frame before the next
+    one takes over; ``completed`` says whether it ended because the instruction was done (the next
+    one came, or the route was finished) rather than by the 20 s cap or the episode's end.
+    """
     clips, notices = [], []
     n = len(shown_log)
-    first_nav: dict[int, int] = {}
+    spans: list[list[int]] = []  # [nav index, first frame, first frame of the next]
     for k, sh in enumerate(shown_log):
-        if sh.nav_index >= 0 and sh.nav_index not in first_nav and not sh.misleading:
-            first_nav[sh.nav_index] = k
         if sh.notice and (k == 0 or shown_log[k - 1].notice != sh.notice):
             notices.append({"frame": k, "id": sh.notice_id, "text": sh.notice})
-    starts = sorted(first_nav.items(), key=lambda kv: kv[1])
-    for i, (idx, k0) in enumerate(starts):
-        k1 = starts[i + 1][1] if i + 1 < len(starts) else n
-        k1 = min(k1, k0 + cfg.max_clip_frames)
-        if k1 - k0 >= cfg.min_clip_frames:
+        if sh.misleading and spans:
+            continue  # a misleading window interrupts the instruction in force; it does not end it
+        if not spans or sh.nav_index != spans[-1][0]:
+            if spans:
+                spans[-1][2] = k
+            spans.append([sh.nav_index, k, n])
+    for idx, k0, k1 in spans:
+        ended = k1 < n or route_done
+        cap = k0 + cfg.max_clip_frames
+        end = min(k1, cap)
+        if end - k0 < cfg.min_clip_frames:
+            continue
+        if idx < 0:
+            text, iid, family = instructor.start_text, instructor.start_id, "Other"
+        else:
             inst = instructor.timeline[idx]
-            clips.append({"start": k0, "end": k1 - 1, "text": inst.text, "id": inst.id, "family": inst.family,
-                          "misleading": False})
+            text, iid, family = inst.text, inst.id, inst.family
+        clips.append({"start": k0, "end": end - 1, "text": text, "id": iid, "family": family, "misleading": False,
+                      "completed": ended and k1 <= cap})
     k = 0
+    lo, hi = cfg.misleading_clip_frames
     while k < n:
         sh = shown_log[k]
         if sh.misleading:
-            lo, _hi = cfg.misleading_clip_frames
-            end = min(n, k + lo)
             m = instructor.misleading[sh.misleading_index]  # ordinary expert driving: the target is "ignore it"
-            if end - k >= lo:
-                clips.append({"start": k, "end": end - 1, "text": m.text, "id": m.id, "family": m.family,
-                              "misleading": True, "reason": m.reason})
+            length = min(max(lo, sum(1 for x in shown_log[k:k + hi] if x.misleading_index == sh.misleading_index)), hi)
+            if min(n, k + length) - k >= lo:
+                clips.append({"start": k, "end": min(n, k + length) - 1, "text": m.text, "id": m.id,
+                              "family": m.family, "misleading": True, "reason": m.reason, "completed": True})
             while k < n and shown_log[k].misleading:
                 k += 1
         k += 1
-    if n >= cfg.min_clip_frames and shown_log and shown_log[0].nav_index < 0:
-        k1 = next((k for k, sh in enumerate(shown_log) if sh.nav_index >= 0), n)
-        if k1 >= cfg.min_clip_frames:
-            clips.append({"start": 0, "end": min(k1, cfg.max_clip_frames) - 1, "text": instructor.start_text,
-                          "id": instructor.start_id, "family": "Other", "misleading": False})
     clips.sort(key=lambda c: (c["start"], c["misleading"]))
     return {"clips": clips, "notices": notices, "frames": n}
 

@@ -135,7 +135,7 @@ def make_timeline(route: Route, cfg: InstructionConfig, seed: int, context: dict
     i = 0
     while i < len(mans):
         m = mans[i]
-        nxt = mans[i + 1] if i + 1 < len(mans) else None
+        nxt = next((n for n in mans[i + 1:] if n.option != "LANEFOLLOW"), None)  # the next real manoeuvre
         after_turn = max(s, m.start_s_m - cfg.lead_m) - last_turn_end < 15.0  # just out of a turn
         if m.option == "LANEFOLLOW":
             begin = max(s, m.start_s_m)
@@ -154,11 +154,10 @@ def make_timeline(route: Route, cfg: InstructionConfig, seed: int, context: dict
             if dist is not None:
                 at = m.start_s_m - dist  # said exactly this far before the manoeuvre
             iid, text, fam = _nav(m, nxt, dist, rng, cfg)
-            end = m.end_s_m
-            if fam == "Turn-06" and nxt is not None:
-                end = nxt.end_s_m
-                i += 1
-            nav.append(TimedInstruction(iid, fam, text, at, end))
+            if fam == "Turn-06":  # one instruction for both turns: skip past the second
+                m = nxt
+                i = mans.index(nxt)
+            nav.append(TimedInstruction(iid, fam, text, at, m.end_s_m))
         if m.is_turn:
             last_turn_end = m.end_s_m
         s = m.end_s_m
@@ -214,7 +213,7 @@ class Instructor:
         if step < self._mislead_until:
             m = self.misleading[self._mislead_index]
             return Shown(m.text, m.id, True, notice, notice_id, self._nav, self._mislead_index)
-        if self._nav < 0 or step < self.cfg.start_steps and self._nav < 0:
+        if self._nav < 0 or step < self.cfg.start_steps:  # "start driving" for the first steps
             return Shown(self.start_text, self.start_id, False, notice, notice_id, -1)
         inst = self.timeline[self._nav]
         return Shown(inst.text, inst.id, False, notice, notice_id, self._nav)

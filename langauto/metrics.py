@@ -122,8 +122,7 @@ def infractions(log: EpisodeLog) -> list[Infraction]:
         for kind, other in rec.collisions:
             key = f"{kind}:{other}"
             if key in last_seen and rec.step - last_seen[key] <= window:
-                last_seen[key] = rec.step
-                continue
+                continue  # within 5 s of the last counted hit on this actor
             last_seen[key] = rec.step
             name = {"pedestrian": "collision_pedestrian", "static": "collision_layout"}.get(kind, "collision_vehicle")
             out.append(Infraction(name, rec.step, other))

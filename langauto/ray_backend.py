@@ -41,9 +41,12 @@ def run_with_ray(tasks: list, cfg, workers: int, address: str | None, write: Cal
     try:
         remote = ray.remote(num_cpus=1, max_calls=1, max_retries=0)(_task)
         cfg_d = _cfg_to_dict(cfg)
+        import time
+
         refs = {remote.remote(route.as_dict(), rep, cfg_d): (route, rep) for route, rep in tasks}
+        started: dict = {}  # ref -> when it was first seen running (queued tasks do not count)
         while refs:
-            done, _ = ray.wait(list(refs), num_returns=1)
+            done, waiting = ray.wait(list(refs), num_returns=1, timeout=1.0)
             for ref in done:
                 route, rep = refs.pop(ref)
                 try:
@@ -51,6 +54,14 @@ def run_with_ray(tasks: list, cfg, workers: int, address: str | None, write: Cal
                 except Exception as exc:  # the worker died (a libsumo crash, a kill)
                     row = failure_row(route, rep, cfg, f"ray task failed: {type(exc).__name__}")
                 write(row)
+            now = time.monotonic()
+            running = waiting[: max(1, workers)]  # Ray runs at most `workers` at once locally
+            for ref in running:
+                started.setdefault(ref, now)
+                if now - started[ref] > cfg.wall_timeout_s:
+                    ray.cancel(ref, force=True)
+                    route, rep = refs.pop(ref)
+                    write(failure_row(route, rep, cfg, f"process timeout after {cfg.wall_timeout_s:.0f} s"))
     finally:
         if started:
             ray.shutdown()

@@ -101,7 +101,7 @@ def instruction_context(world: World) -> dict:
     return {"lane_at": lane_at, "on_highway": on_highway, "road_word": road_word, "t_missing": t_missing}
 
 
-def _stop_lines(world: World, route: Route, waypoints: np.ndarray) -> list[int]:
+def stop_lines(world: World, waypoints: np.ndarray) -> list[int]:
     """Waypoint indices of the stop lines the route crosses (stop-controlled approaches)."""
     out = []
     for sign in net_geometry(world.files.net).stop_signs:
@@ -124,14 +124,15 @@ def run_route(route: Route, rep: int, cfg: RunConfig) -> tuple[dict, EpisodeLog]
         path = world.route_path
         keep = (path.s_m >= route.start_s_m) & (path.s_m <= route.end_s_m)
         waypoints = path.xy[keep]  # (N, 2) the scored route, 1 m apart
+        wp_s = path.s_m[keep]  # (N,) their positions along the centreline
         nodes = sorted({s.node_id for s in world.plan.steps if s.kind == "junction"})
         log = EpisodeLog(route.id, route.town, route.tier, rep, sc.seed, DT_S, [tuple(w) for w in waypoints.tolist()],
-                         list(route.edges), nodes, _stop_lines(world, route, waypoints))
+                         list(route.edges), nodes, stop_lines(world, waypoints))
         instructor = Instructor(route, cfg.instructions, sc.seed, instruction_context(world))
         spans = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "junction")
         info = RouteInfo(route.id, route.town, route.weather, route.length_m,
                          *((path.xy, path.s_m) if agent.privileged else (None, None)), route.start_s_m,
-                         route.end_s_m, spans, tuple(route.start_s_m + k for k in log.stop_lines))
+                         route.end_s_m, spans, tuple(float(wp_s[k]) for k in log.stop_lines))
         agent.reset(info)
         sensors = recorder = None
         if agent.needs_sensors or cfg.record_dir or cfg.render_sensors:
@@ -147,7 +148,7 @@ def run_route(route: Route, rep: int, cfg: RunConfig) -> tuple[dict, EpisodeLog]
         max_steps = int(math.ceil(timeout_s(route.length_m) / DT_S))
         try:
             for step in range(max_steps):
-                shown = instructor.step(step, route.start_s_m + passed, st)
+                shown = instructor.step(step, float(wp_s[min(passed, n - 1)]), st)
                 frame = sensors.render(st, world.signal_states()) if sensors is not None else None
                 obs = Observation(step, st.time_s, st.ego.speed_mps, shown.text, shown.id, shown.notice,
                                   frame if agent.needs_sensors else None, st if agent.privileged else None)
@@ -247,10 +248,18 @@ def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: i
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     results = out_dir / "results.jsonl"
+    config = out_dir / "config.json"
+    scored = {k: v for k, v in _cfg_to_dict(cfg).items() if k not in ("reps", "record_dir", "wall_timeout_s")}
+    if config.exists() and results.exists():
+        before = json.loads(config.read_text()).get("run", {})
+        before = {k: v for k, v in before.items() if k not in ("reps", "record_dir", "wall_timeout_s")}
+        if before != scored:
+            changed = sorted(k for k in set(before) | set(scored) if before.get(k) != scored.get(k))
+            raise ValueError(f"{out_dir} holds results of another configuration (differs in {', '.join(changed)}): "
+                             "use a new --out folder")
     done = {(r["route_id"], r["rep"]) for r in read_results(results)}
     tasks = [(r, rep) for r in routes for rep in range(cfg.reps) if (r.id, rep) not in done]
-    (out_dir / "config.json").write_text(json.dumps({"run": _cfg_to_dict(cfg), "routes": [r.id for r in routes]},
-                                                    indent=1))
+    config.write_text(json.dumps({"run": _cfg_to_dict(cfg), "routes": [r.id for r in routes]}, indent=1))
     bar = None
     if progress and tasks:
         from tqdm import tqdm
@@ -303,9 +312,10 @@ def _run_local(tasks, cfg: RunConfig, workers: int, write) -> None:
             running[(route.id, rep)] = (p, route, time.monotonic())
         try:
             rid, rep, row = out.get(timeout=0.5)
-            proc, _route, _t = running.pop((rid, rep))
-            proc.join(timeout=10)
-            write(row)
+            entry = running.pop((rid, rep), None)
+            if entry is not None:  # else it was already recorded as timed out: keep that
+                entry[0].join(timeout=10)
+                write(row)
         except queue.Empty:
             pass
         for key, (proc, route, started) in list(running.items()):

@@ -9,6 +9,7 @@ See ``sumo_scenarios/library/`` for one example of each event kind.
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -56,7 +57,7 @@ class TrafficSpec:
         unknown = [k for k in self.mix if k not in VEHICLE_MIX_KEYS]
         if unknown:
             bad[f"mix.{unknown[0]}"] = f"one of {', '.join(VEHICLE_MIX_KEYS)}"
-        elif self.mix and (any(v < 0 for v in self.mix.values()) or sum(self.mix.values()) <= 0):
+        elif any(v < 0 for v in self.mix.values()) or sum(self.mix.values()) <= 0:
             bad["mix"] = "shares >= 0 with a positive sum"
         return bad
 
@@ -194,8 +195,8 @@ def _type_name(tp) -> str:
 def _convert(value, tp, source: str, where: str):
     origin = typing.get_origin(tp)
     if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(source, where, "a number", value)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ScenarioError(source, where, "a finite number", value)
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -314,7 +315,7 @@ def check_against_net(sc: Scenario, edges: dict) -> None:
             raise ScenarioError(sc.source, f"{where}.edge", "an edge id of the network", edge)
         info = edges[edge]
         pos = getattr(ev, "pos_m", None)
-        if isinstance(ev, (SuddenCrossing, BlockedLane)) and pos > info.length_m:
+        if isinstance(ev, (SuddenCrossing, BlockedLane, CutIn)) and pos > info.length_m:
             raise ScenarioError(sc.source, f"{where}.pos_m", f"a position on {edge} (0 to {info.length_m:.1f} m)", pos)
         if isinstance(ev, BlockedLane) and ev.lane not in info.driving_lane_indices:
             raise ScenarioError(sc.source, f"{where}.lane",
@@ -345,9 +346,11 @@ def load_scenario(path: str | Path, check_net: bool = True) -> Scenario:
 
         try:
             files = resolve_net(sc.map_ref)
-        except BuildError as exc:
-            raise ScenarioError(source, "net" if sc.net else "town", "a network that loads", str(exc)) from None
-        check_against_net(sc, {e.id: e for e in edge_infos(files.net)})
+            infos = {e.id: e for e in edge_infos(files.net)}
+        except (BuildError, Exception) as exc:  # a file sumolib cannot read is as bad as a missing one
+            raise ScenarioError(source, "net" if sc.net else "town", "a network that loads",
+                                f"{type(exc).__name__}: {exc}") from None
+        check_against_net(sc, infos)
         gap = first_gap(files.net, sc.ego.route) if sc.ego.route else None
         if gap is not None:
             raise ScenarioError(source, f"ego.route[{gap + 1}]",

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import random
 import xml.etree.ElementTree as ET
 import zlib
@@ -78,9 +79,10 @@ def load_scene(files: TownFiles) -> StaticScene:
             return StaticScene(z["tris"], z["sem"], z["rgb"], z["lamp"], geometry.signals, geometry)
     scene = build_scene(files, geometry)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
+    # a name of its own: two processes building the same town at once must not share a temporary file
+    tmp = path.with_name(f".{path.stem}-{os.getpid()}-{random.getrandbits(32):08x}.npz")
     np.savez(tmp, tris=scene.tris, sem=scene.sem, rgb=scene.rgb, lamp=scene.lamp)  # uncompressed: fast to load
-    tmp.replace(path)
+    os.replace(tmp, path)  # atomic; the last writer wins with identical content
     return scene
 
 

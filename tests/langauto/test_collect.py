@@ -16,7 +16,8 @@ pytestmark = [pytest.mark.sumo, pytest.mark.render]
 def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("ds")
     routes = generate("Town01", "tiny", 2, 3)
-    collect(routes, root, CollectConfig(max_frames=90), workers=2, progress=False)
+    collect(routes, root, CollectConfig(max_frames=160), workers=2, progress=False)
+    assert not (root / "failed.json").exists()
     return root, routes
 
 
@@ -53,6 +54,7 @@ def test_clip_index_has_real_instructions(dataset):
     root, routes = dataset
     clips = json.loads((root / routes[0].id / "clips.json").read_text())["clips"]
     assert clips and all(2 <= (c["end"] - c["start"] + 1) / 10 <= 20 for c in clips)
+    assert clips[0]["id"] == 60 and clips[0]["completed"]  # "start driving", done when the first instruction came
     assert all("[x]" not in c["text"] and "{" not in c["text"] for c in clips)
 
 
@@ -67,8 +69,14 @@ def test_dataset_reads_clips_into_tensors(dataset):
     t = item["rgb"].shape[0]
     assert 1 <= t <= 40 and item["rgb"].shape[1:] == (4, 3, 120, 160) and item["rgb"].dtype == torch.uint8
     assert item["lidar"].shape == (t, 2048, 4) and item["waypoints"].shape == (5, 2)
-    assert item["completed"].tolist() == [0] * (t - 1) + [1]
     assert isinstance(item["instruction"], str) and item["instruction"]
+    done = 0
+    for i in range(len(ds)):  # completion is marked on the last frame of clips whose instruction was done
+        _ep, clip = ds.items[i]
+        flags = ds[i]["completed"].tolist()
+        assert flags == [0] * (len(flags) - 1) + [1 if clip["completed"] else 0]
+        done += clip["completed"]
+    assert done >= 1
 
 
 def test_an_interrupted_collection_resumes(dataset, tmp_path):
@@ -77,8 +85,8 @@ def test_an_interrupted_collection_resumes(dataset, tmp_path):
     shutil.copytree(root, copy)
     (copy / routes[1].id / "episode.json").unlink()  # as if killed mid-episode
     before = (copy / routes[0].id / "episode.json").stat().st_mtime_ns
-    collect(routes, copy, CollectConfig(max_frames=90), workers=1, progress=False)
+    collect(routes, copy, CollectConfig(max_frames=160), workers=1, progress=False)
     assert (copy / routes[1].id / "episode.json").exists()
     assert (copy / routes[0].id / "episode.json").stat().st_mtime_ns == before  # the finished one is kept
-    again = collect_route(routes[0], copy, CollectConfig(max_frames=90))
+    again = collect_route(routes[0], copy, CollectConfig(max_frames=160))
     assert again["frames"] == json.loads((root / routes[0].id / "episode.json").read_text())["frames"]

@@ -77,10 +77,12 @@ def test_instructor_starts_then_follows_progress_and_opens_misleading_windows():
     ins = Instructor(route, cfg, 0)
     first = ins.step(0, route.start_s_m, None)
     assert first.id == 60 and not first.misleading  # "start driving"
+    assert ins.step(cfg.start_steps - 1, route.start_s_m, None).id == 60  # held for the first 64 steps
     target = ins.timeline[0].start_s_m
-    shown = ins.step(1, target, None)
+    k = cfg.start_steps + 5
+    shown = ins.step(k, target, None)
     assert shown.misleading and shown.misleading_index == 0
-    after = ins.step(1 + cfg.misleading_steps, target, None)
+    after = ins.step(k + cfg.misleading_steps, target, None)
     assert not after.misleading and after.text == ins.timeline[0].text
 
 
@@ -89,3 +91,9 @@ def test_config_rejects_bad_values():
         InstructionConfig(misleading_prob=1.5)
     with pytest.raises(ValueError, match="unknown instruction keys"):
         InstructionConfig.from_dict({"misleading": 0.1})
+
+
+def test_close_turns_become_one_two_step_instruction():
+    two_step = [t for r in all_routes() for t in make_timeline(r, PRESETS["langauto"], 0)[0] if t.family == "Turn-06"]
+    assert two_step and all(25 <= t.id <= 33 for t in two_step)
+    assert all(", then " in t.text or " then " in t.text or "after" in t.text.lower() for t in two_step)

@@ -71,6 +71,11 @@ def test_same_actor_after_5s_counts_twice(vehicle_hit_twice_apart):
     assert r.infractions == {"collision_vehicle": 2} and r.is_ == pytest.approx(0.6 * 0.6)
 
 
+def test_repeated_hits_count_every_5s_from_the_last_counted_one():
+    hits = {k: {"collisions": (("vehicle", "car1"),)} for k in (0, 40, 80, 120, 160, 199)}  # every 4 s
+    assert evaluate(log_of(drive(), per_step=hits)).infractions == {"collision_vehicle": 3}  # 0 s, 8 s, 16 s
+
+
 def test_layout_and_red_light_multiply(layout_and_red):
     r = evaluate(layout_and_red)
     assert r.infractions == {"collision_layout": 1, "red_light": 1}

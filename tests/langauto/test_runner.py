@@ -98,3 +98,12 @@ def test_record_writes_one_verified_rrd_per_route(tmp_path):
     assert [p.name for p in rrds] == ["Town03_tiny_00_rep0.rrd", "Town03_tiny_01_rep0.rrd"]
     exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     assert subprocess.run([exe, "rrd", "verify", *map(str, rrds)], capture_output=True).returncode == 0
+
+
+def test_a_results_folder_refuses_another_configuration(tmp_path):
+    routes = tiny(("Town10",))[:1]
+    run_benchmark(routes, RunConfig(), tmp_path, workers=1, progress=False)
+    with pytest.raises(ValueError, match="another configuration .*agent"):
+        run_benchmark(routes, RunConfig(agent="baseline"), tmp_path, workers=1, progress=False)
+    more = run_benchmark(routes, RunConfig(reps=2), tmp_path, workers=1, progress=False)  # more reps: fine
+    assert [r["rep"] for r in more] == [0, 1]

@@ -35,11 +35,11 @@ BROKEN = {
     "bad_net_suffix": ('net = "x.osm"\n', "net", ".net.xml or .xodr"),
     "zero_duration": ('town = "Town01"\nduration_s = 0\n', "duration_s", "positive duration"),
     "negative_duration": ('town = "Town01"\nduration_s = -5\n', "duration_s", "positive duration"),
-    "duration_string": ('town = "Town01"\nduration_s = "60"\n', "duration_s", "a number"),
+    "duration_string": ('town = "Town01"\nduration_s = "60"\n', "duration_s", "a finite number"),
     "unknown_weather": ('town = "Town01"\nweather = "Sunny"\n', "weather", "one of ClearNoon"),
     "negative_vehicles": ('town = "Town01"\n[traffic]\nvehicles = -1\n', "traffic.vehicles", ">= 0"),
     "mix_unknown_class": ('town = "Town01"\n[traffic]\nmix = { tank = 1.0 }\n', "traffic.mix.tank", "one of car"),
-    "mix_not_numbers": ('town = "Town01"\n[traffic]\nmix = { car = "a" }\n', "traffic.mix.car", "a number"),
+    "mix_not_numbers": ('town = "Town01"\n[traffic]\nmix = { car = "a" }\n', "traffic.mix.car", "a finite number"),
     "mix_zero": ('town = "Town01"\n[traffic]\nmix = { car = 0.0 }\n', "traffic.mix", "positive sum"),
     "ego_route_not_list": ('town = "Town01"\n[ego]\nroute = "c00_b1"\n', "ego.route", "a list of strings"),
     "ego_not_table": ('town = "Town01"\nego = 3\n', "ego", "a table"),
@@ -57,6 +57,10 @@ BROKEN = {
     "second_event_bad": ('town = "Town01"\n[[events]]\nkind = "leader_brake"\n[[events]]\nkind = "cut_in"\n',
                          "events[1].edge", "required"),
     "toml_syntax": ('town = "Town01\n', "<syntax>", "valid TOML"),
+    "nan_duration": ('town = "Town01"\nduration_s = nan\n', "duration_s", "a finite number"),
+    "inf_position": ('town = "Town01"\n[[events]]\nkind = "blocked_lane"\nedge = "c00_b1"\npos_m = inf\n',
+                     "events[0].pos_m", "a finite number"),
+    "empty_mix": ('town = "Town01"\n[traffic]\nmix = {}\n', "traffic.mix", "positive sum"),
 }
 
 
@@ -99,6 +103,15 @@ def test_what_the_network_lacks_is_named(text, field, tmp_path):
     with pytest.raises(ScenarioError) as info:
         load_scenario(path)
     assert info.value.field == field and str(path) in str(info.value)
+
+
+@pytest.mark.sumo
+def test_a_broken_net_file_is_a_scenario_error(tmp_path):
+    (tmp_path / "bad.net.xml").write_text("<net><edge id='x'/></net>")
+    (tmp_path / "s.toml").write_text('net = "bad.net.xml"\n')
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(tmp_path / "s.toml")
+    assert info.value.field == "net" and "a network that loads" in str(info.value)
 
 
 def test_missing_file_is_a_scenario_error(tmp_path):
