@@ -48,7 +48,7 @@ def vehicle_count(sc: Scenario, lane_km: float) -> int:
 
 
 def write_demand(sc: Scenario, net_path: Path, out: Path, rng: random.Random, ego_params,
-                 ego_route: tuple[str, ...]) -> Demand:
+                 ego_route: tuple[str, ...], ego_front_m: float = 0.0) -> Demand:
     """Write ``out`` and return the pools the World draws its traffic from."""
     edges = netfile.edge_infos(net_path)
     n_veh = vehicle_count(sc, netfile.net_stats(net_path).lane_km)
@@ -70,7 +70,10 @@ def write_demand(sc: Scenario, net_path: Path, out: Path, rng: random.Random, eg
             pool[group].append(rid)
             rows.append(f'    <route id="{rid}" edges="{" ".join(route)}"/>')
     kinds = tuple(k for k in kinds if pool["bicycle" if k == "bicycle" else "motor"])
-    ego = (f'    <vehicle id="ego" type="{EGO_TYPE}" depart="0" departPos="0" departLane="best" departSpeed="0">\n'
+    first_len = next((e.length_m for e in edges if e.id == ego_route[0]), 0.0)
+    front = min(max(ego_front_m, 0.0), max(first_len - 0.1, 0.0))  # inserted where it will start: nothing behind
+    ego = (f'    <vehicle id="ego" type="{EGO_TYPE}" depart="0" departPos="{front:.2f}" departLane="best" '
+           f'departSpeed="0">\n'
            f'        <route edges="{" ".join(ego_route)}"/>\n    </vehicle>\n')
     out.write_text("<routes>\n" + _vtypes(ego_params) + "\n".join(rows) + "\n" + ego + "</routes>\n")
     return Demand(out, kinds, {k: tuple(v) for k, v in pool.items()}, walkable,

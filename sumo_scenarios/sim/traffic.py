@@ -50,7 +50,7 @@ class Traffic:
         pool = self.demand.route_pool["bicycle" if kind == "bicycle" else "motor"]
         libsumo.vehicle.add(self._next_id(slot), self.rng.choice(pool), typeID=kind, depart="now",
                             departLane="best", departPos="random_free" if first else "base",
-                            departSpeed="avg" if first else "0")
+                            departSpeed="max" if first else "0")  # max: the fastest safe speed behind whatever is ahead
 
     def _add_person(self, slot: str, first: bool) -> None:
         edges = self.demand.walk_edges

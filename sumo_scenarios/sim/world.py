@@ -69,10 +69,12 @@ class World:
                                 f"an edge a car can reach from {self.route[gap]!r}", self.route[gap + 1])
         demand_rng = random.Random(f"{scenario.seed}:demand")
         self.demand = write_demand(scenario, self.files.net, self.work_dir / "demand.rou.xml", demand_rng, ego,
-                                   ego_route=self.route)
+                                   ego_route=self.route,
+                                   ego_front_m=(start_s_m or 0.0) + ego.length_m / 2 if start_s_m else 0.0)
         self.sumo_args = ["sumo", "-n", str(self.files.net), "-r", str(self.demand.path),
                           "--step-length", f"{DT_S}", "--seed", str(scenario.seed),
                           "--collision.check-junctions", "true", "--collision.action", "warn",
+                          "--collision.mingap-factor", "0",  # a collision is touching, not a short gap
                           "--time-to-teleport", "120", "--ignore-route-errors", "true",
                           "--no-step-log", "true", "--no-warnings", "true", "--xml-validation", "never",
                           "--pedestrian.model", "striping", "--max-depart-delay", "20"]
