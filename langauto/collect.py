@@ -38,6 +38,7 @@ from langauto.metrics import deviated, passed_waypoints
 from langauto.routes import Route
 from langauto.runner import RunConfig, instruction_context, scenario_for, stop_lines
 from sumo_scenarios.ego import Control
+from sumo_scenarios.sensors.labels import to_ego
 from sumo_scenarios.weather import weather_id
 
 FUTURE = 50  # future waypoints per frame (5 s at 10 Hz)
@@ -60,12 +61,6 @@ class CollectConfig:
 
 def _road_option(route: Route, s: float) -> str:
     return next((m.option for m in route.manoeuvres if m.start_s_m <= s < m.end_s_m), "LANEFOLLOW")
-
-
-def _to_ego(ego, x: float, y: float) -> tuple[float, float]:
-    c, s = math.cos(ego.yaw_rad), math.sin(ego.yaw_rad)
-    dx, dy = x - ego.x_m, y - ego.y_m
-    return c * dx + s * dy, -s * dx + c * dy
 
 
 def _measurements(st, control: Control, expert: Control, route: Route, progress_s: float, frame, target_mps: float
@@ -97,7 +92,7 @@ def _actors(st, signals: dict[str, str]) -> dict:
     for a in st.actors:
         if math.hypot(a.x_m - e.x_m, a.y_m - e.y_m) > 50.0:
             continue
-        fx, fy = _to_ego(e, a.x_m, a.y_m)
+        fx, fy = to_ego(e, a.x_m, a.y_m)
         item = {"id": a.id, "kind": a.kind, "x": a.x_m, "y": a.y_m, "ego_x": fx, "ego_y": fy, "yaw": a.yaw_rad,
                 "speed": a.speed_mps, "vx": a.speed_mps * math.cos(a.yaw_rad), "vy": a.speed_mps * math.sin(a.yaw_rad),
                 "length": a.length_m, "width": a.width_m}

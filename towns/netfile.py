@@ -279,13 +279,22 @@ def _resample(pts: list[tuple[float, float]], step_m: float = 1.0):
     return np.stack([np.interp(dense, s, xy[:, 0]), np.interp(dense, s, xy[:, 1])], axis=1), dense
 
 
-def _offset_point(shape, pos_m: float):
+def point_on(shape, pos_m: float) -> tuple[float, float, float]:
+    """(x, y, yaw) at ``pos_m`` along a lane shape [(x, y[, z]), ...], clamped to its ends."""
+    import math
+
     import numpy as np
 
-    xy = np.asarray(shape, dtype=float)[:, :2]
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    xy = np.asarray(shape, dtype=float)[:, :2]  # (K, 2)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])  # (K,)
     pos = min(max(pos_m, 0.0), s[-1])
-    return float(np.interp(pos, s, xy[:, 0])), float(np.interp(pos, s, xy[:, 1]))
+    i = int(np.clip(np.searchsorted(s, pos), 1, len(s) - 1))
+    d = xy[i] - xy[i - 1]
+    return float(np.interp(pos, s, xy[:, 0])), float(np.interp(pos, s, xy[:, 1])), math.atan2(d[1], d[0])
+
+
+def _offset_point(shape, pos_m: float) -> tuple[float, float]:
+    return point_on(shape, pos_m)[:2]
 
 
 def _lane_slice(shape, a_m: float, b_m: float, step_m: float = 1.0) -> list[tuple[float, float]]:

@@ -28,15 +28,3 @@ def sumo_angle(yaw_rad: float) -> float:
 def yaw_of(sumo_deg: float) -> float:
     """SUMO's heading (degrees clockwise from north) -> our yaw (ccw from +x, rad)."""
     return math.radians(90.0 - sumo_deg)
-
-
-def point_on(shape, pos_m: float) -> tuple[float, float, float]:
-    """(x, y, yaw) at ``pos_m`` along a lane shape [(x, y), ...]."""
-    import numpy as np
-
-    xy = np.asarray(shape, dtype=float)[:, :2]  # (K, 2)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])  # (K,)
-    pos = min(max(pos_m, 0.0), s[-1])
-    i = int(np.clip(np.searchsorted(s, pos), 1, len(s) - 1))
-    d = xy[i] - xy[i - 1]
-    return float(np.interp(pos, s, xy[:, 0])), float(np.interp(pos, s, xy[:, 1])), math.atan2(d[1], d[0])

@@ -31,12 +31,13 @@ from sumo_scenarios.ego import Control, EgoMotion, EgoParams, bicycle_step
 from sumo_scenarios.geometry import Bitmap, box_corners, box_points, boxes_overlap
 from sumo_scenarios.scenario import Scenario, ScenarioError
 from sumo_scenarios.sim.common import (DT_S, EGO_ID, LIGHT_RANGE_M, LIGHT_STATES, MAP_TOLERANCE_M, PEDESTRIAN_BOX_M,
-                                       STEPS_PER_S, VAR, actor_kind, point_on, sumo_angle, yaw_of)
+                                       STEPS_PER_S, VAR, actor_kind, sumo_angle, yaw_of)
 from sumo_scenarios.sim.events import make_event
 from sumo_scenarios.sim.state import (Actor, Collision, EgoState, EventFired, LightPassed, RoutePath, TrafficLight,
                                       WorldState)
 from sumo_scenarios.sim.traffic import Traffic
 from towns import TownFiles, netfile, resolve_net
+from towns.netfile import point_on
 
 _EGO_VARS = [VAR[k] for k in ("pos", "road", "lane", "lane_pos", "route_index", "edges")]
 _OPEN: list["World"] = []
