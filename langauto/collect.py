@@ -32,11 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from langauto.agents import ExpertAgent, Observation, RouteInfo
+from langauto.agents import ExpertAgent, Observation
 from langauto.instructions import Instructor
 from langauto.metrics import deviated, passed_waypoints
 from langauto.routes import Route
-from langauto.runner import RunConfig, instruction_context, scenario_for, stop_lines
+from langauto.runner import RunConfig, instruction_context, route_frame, scenario_for
 from sumo_scenarios.ego import Control
 from sumo_scenarios.sensors.labels import to_ego
 from sumo_scenarios.weather import weather_id
@@ -144,15 +144,10 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
     t0 = time.perf_counter()
     with World(sc, route=route.edges, start_s_m=route.start_s_m) as world:
         st = world.start()
-        path = world.route_path
-        keep = (path.s_m >= route.start_s_m) & (path.s_m <= route.end_s_m)
-        waypoints = path.xy[keep]
-        wp_s = path.s_m[keep]
+        framed = route_frame(world, route)
+        waypoints, wp_s = framed.waypoints, framed.waypoint_s_m
         expert = ExpertAgent()
-        spans = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "junction")
-        lines = tuple(float(wp_s[k]) for k in stop_lines(world, waypoints))
-        expert.reset(RouteInfo(route.id, route.town, route.weather, route.length_m, path.xy, path.s_m,
-                               route.start_s_m, route.end_s_m, spans, lines))
+        expert.reset(framed.info)
         instructor = Instructor(route, run_cfg.instructions, sc.seed, instruction_context(world))
         sensors = Sensors(world.files, PRESETS[cfg.rig], sc.weather, sc.seed)
         pending: list[tuple] = []  # frames waiting for their future waypoints

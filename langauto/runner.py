@@ -114,6 +114,27 @@ def stop_lines(world: World, waypoints: np.ndarray) -> list[int]:
     return sorted(set(out))
 
 
+@dataclass(frozen=True)
+class RouteFrame:
+    """The scored stretch of a started World's route and what agents get told about it."""
+
+    waypoints: np.ndarray  # (N, 2) from the route's start to its end, 1 m apart, world frame
+    waypoint_s_m: np.ndarray  # (N,) their positions along the planned centreline
+    stop_lines: list[int]  # waypoint indices of stop lines
+    info: RouteInfo  # with the centreline (for privileged agents)
+
+
+def route_frame(world: World, route: Route) -> RouteFrame:
+    path = world.route_path
+    keep = (path.s_m >= route.start_s_m) & (path.s_m <= route.end_s_m)
+    waypoints, wp_s = path.xy[keep], path.s_m[keep]
+    lines = stop_lines(world, waypoints)
+    spans = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "junction")
+    info = RouteInfo(route.id, route.town, route.weather, route.length_m, path.xy, path.s_m, route.start_s_m,
+                     route.end_s_m, spans, tuple(float(wp_s[k]) for k in lines))
+    return RouteFrame(waypoints, wp_s, lines, info)
+
+
 def run_route(route: Route, rep: int, cfg: RunConfig) -> tuple[dict, EpisodeLog]:
     """Drive one route once: the visible loop. Returns (result row, episode log)."""
     sc = scenario_for(route, rep, cfg)
@@ -121,19 +142,14 @@ def run_route(route: Route, rep: int, cfg: RunConfig) -> tuple[dict, EpisodeLog]
     t0 = time.perf_counter()
     with World(sc, route=route.edges, start_s_m=route.start_s_m) as world:
         st = world.start()
-        path = world.route_path
-        keep = (path.s_m >= route.start_s_m) & (path.s_m <= route.end_s_m)
-        waypoints = path.xy[keep]  # (N, 2) the scored route, 1 m apart
-        wp_s = path.s_m[keep]  # (N,) their positions along the centreline
+        frame_of_route = route_frame(world, route)
+        waypoints, wp_s = frame_of_route.waypoints, frame_of_route.waypoint_s_m
         nodes = sorted({s.node_id for s in world.plan.steps if s.kind == "junction"})
         log = EpisodeLog(route.id, route.town, route.tier, rep, sc.seed, DT_S, [tuple(w) for w in waypoints.tolist()],
-                         list(route.edges), nodes, stop_lines(world, waypoints))
+                         list(route.edges), nodes, frame_of_route.stop_lines)
         instructor = Instructor(route, cfg.instructions, sc.seed, instruction_context(world))
-        spans = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "junction")
-        info = RouteInfo(route.id, route.town, route.weather, route.length_m,
-                         *((path.xy, path.s_m) if agent.privileged else (None, None)), route.start_s_m,
-                         route.end_s_m, spans, tuple(float(wp_s[k]) for k in log.stop_lines))
-        agent.reset(info)
+        info = frame_of_route.info
+        agent.reset(info if agent.privileged else dataclasses.replace(info, path_xy=None, path_s_m=None))
         sensors = recorder = None
         if agent.needs_sensors or cfg.record_dir or cfg.render_sensors:
             from sumo_scenarios.sensors.render import Sensors
