@@ -32,7 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from langauto.agents import ExpertAgent, Observation
+from langauto.agents import Observation, RouteInfo
+from langauto.agents.expert import ExpertAgent
 from langauto.instructions import Instructor
 from langauto.metrics import deviated, passed_waypoints
 from langauto.routes import Route
@@ -147,7 +148,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
         framed = route_frame(world, route)
         waypoints, wp_s = framed.waypoints, framed.waypoint_s_m
         expert = ExpertAgent()
-        expert.reset(framed.info)
+        expert.reset(RouteInfo(route.town, route.weather, "", framed.plan))
         instructor = Instructor(route, run_cfg.instructions, sc.seed, instruction_context(world))
         sensors = Sensors(world.files, PRESETS[cfg.rig], sc.weather, sc.seed)
         pending: list[tuple] = []  # frames waiting for their future waypoints
@@ -159,8 +160,8 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
             shown = instructor.step(step, progress, st)
             shown_log.append(shown)
             frame = sensors.render(st, world.signal_states())
-            intended = expert.act(Observation(step, st.time_s, st.ego.speed_mps, shown.text, shown.id, shown.notice,
-                                              None, st))
+            intended = expert.act(Observation(step, st.time_s, st.ego.speed_mps, shown.text, shown.notice,
+                                              instruction_id=shown.id, state=st))
             if step == next_disturb:
                 disturb_until = step + int(cfg.disturb_s / DT_S)
                 disturb = rng.choice([-1.0, 1.0]) * cfg.disturb_steer

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from langauto.agents import Observation, RouteInfo, make_agent
+from langauto.agents import Observation, RouteInfo, RoutePlan, make_agent
 from langauto.episode import EpisodeLog, StepRecord
 from langauto.instructions import InstructionConfig, Instructor
 from langauto.metrics import COMPLETE_END_M, COMPLETE_RC, deviated, evaluate, passed_waypoints, timeout_s
@@ -121,7 +121,7 @@ class RouteFrame:
     waypoints: np.ndarray  # (N, 2) from the route's start to its end, 1 m apart, world frame
     waypoint_s_m: np.ndarray  # (N,) their positions along the planned centreline
     stop_lines: list[int]  # waypoint indices of stop lines
-    info: RouteInfo  # with the centreline (for privileged agents)
+    plan: RoutePlan  # the route as privileged agents are told it
 
 
 def route_frame(world: World, route: Route) -> RouteFrame:
@@ -130,9 +130,9 @@ def route_frame(world: World, route: Route) -> RouteFrame:
     waypoints, wp_s = path.xy[keep], path.s_m[keep]
     lines = stop_lines(world, waypoints)
     spans = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "junction")
-    info = RouteInfo(route.id, route.town, route.weather, route.length_m, path.xy, path.s_m, route.start_s_m,
-                     route.end_s_m, spans, tuple(float(wp_s[k]) for k in lines))
-    return RouteFrame(waypoints, wp_s, lines, info)
+    plan = RoutePlan(route.id, route.length_m, path.xy, path.s_m, route.start_s_m, route.end_s_m, spans,
+                     tuple(float(wp_s[k]) for k in lines))
+    return RouteFrame(waypoints, wp_s, lines, plan)
 
 
 def run_route(route: Route, rep: int, cfg: RunConfig) -> tuple[dict, EpisodeLog]:
@@ -148,8 +148,8 @@ def run_route(route: Route, rep: int, cfg: RunConfig) -> tuple[dict, EpisodeLog]
         log = EpisodeLog(route.id, route.town, route.tier, rep, sc.seed, DT_S, [tuple(w) for w in waypoints.tolist()],
                          list(route.edges), nodes, frame_of_route.stop_lines)
         instructor = Instructor(route, cfg.instructions, sc.seed, instruction_context(world))
-        info = frame_of_route.info
-        agent.reset(info if agent.privileged else dataclasses.replace(info, path_xy=None, path_s_m=None))
+        privileged = agent.access == "privileged"
+        agent.reset(RouteInfo(route.town, route.weather, "", frame_of_route.plan if privileged else None))
         sensors = recorder = None
         if agent.needs_sensors or cfg.record_dir or cfg.render_sensors:
             from sumo_scenarios.sensors.render import Sensors
@@ -166,8 +166,8 @@ def run_route(route: Route, rep: int, cfg: RunConfig) -> tuple[dict, EpisodeLog]
             for step in range(max_steps):
                 shown = instructor.step(step, float(wp_s[min(passed, n - 1)]), st)
                 frame = sensors.render(st, world.signal_states()) if sensors is not None else None
-                obs = Observation(step, st.time_s, st.ego.speed_mps, shown.text, shown.id, shown.notice,
-                                  frame if agent.needs_sensors else None, st if agent.privileged else None)
+                obs = Observation(step, st.time_s, st.ego.speed_mps, shown.text, shown.notice,
+                                  state=st if privileged else None)
                 control = agent.act(obs)
                 if recorder is not None:
                     recorder.log(st, frame, control)

@@ -2,7 +2,7 @@
 
 import os
 
-from langauto.agents import ExpertAgent
+from langauto.agents.expert import ExpertAgent
 
 
 class RaisesAgent(ExpertAgent):

@@ -1,9 +1,7 @@
-"""The agent interface, the privileged expert and a trivial baseline.
+"""The privileged expert (and the controllers it shares with the baseline).
 
-An agent is anything with ``reset(route_info)`` and ``act(observation) -> Control``. It sees a
-frozen :class:`Observation`: sensor frames (when it asks for them), the instruction and notice
-the harness shows, its speed, and nothing privileged unless it declares ``privileged = True``.
-Controllers here are plain numpy (pure pursuit and a speed loop), separate from planning.
+The expert reads the route plan and the world state (access level ``privileged``); its
+controllers are plain numpy (pure pursuit and a speed loop), separate from its planning.
 """
 
 from __future__ import annotations
@@ -13,79 +11,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from langauto.agents.base import Agent, Observation, RouteInfo
+from langauto.control import pure_pursuit, speed_control
 from sumo_scenarios.ego import Control, EgoParams
 
 
-@dataclass(frozen=True)
-class RouteInfo:
-    route_id: str
-    town: str
-    weather: str
-    length_m: float
-    # privileged (None for agents that are not): the route's centreline and plan
-    path_xy: np.ndarray | None = None  # (N, 2) about 1 m apart, world frame
-    path_s_m: np.ndarray | None = None  # (N,)
-    start_s_m: float = 0.0
-    end_s_m: float = 0.0
-    junction_spans_m: tuple[tuple[float, float], ...] = ()  # route stretches inside junctions
-    stop_lines_s_m: tuple[float, ...] = ()  # route positions of stop lines (stop-controlled approaches)
-
-
-@dataclass(frozen=True)
-class Observation:
-    step: int
-    time_s: float
-    speed_mps: float
-    instruction: str
-    instruction_id: int
-    notice: str = ""
-    sensors: object | None = None  # a SensorFrame when the agent needs sensors
-    state: object | None = None  # the WorldState, only for privileged agents
-
-
-class Agent:
-    name = "agent"
-    privileged = False
-    needs_sensors = False
-
-    def reset(self, info: RouteInfo) -> None:
-        pass
-
-    def act(self, obs: Observation) -> Control:
-        raise NotImplementedError
-
-
-def pure_pursuit(ego, path_xy: np.ndarray, path_s: np.ndarray, s_m: float, lookahead_m: float,
-                 params: EgoParams) -> float:
-    """Steering (CARLA sign, + right) toward the path point ``lookahead_m`` ahead of ``s_m``.
-
-    Pure pursuit about the rear axle (where a kinematic bicycle turns about), so the car's
-    front does not cut the inside of tight corners.
-    """
-    c, s = math.cos(ego.yaw_rad), math.sin(ego.yaw_rad)
-    rx, ry = ego.x_m - c * params.wheelbase_m / 2, ego.y_m - s * params.wheelbase_m / 2  # rear axle
-    target = min(s_m + lookahead_m, path_s[-1])
-    tx, ty = np.interp(target, path_s, path_xy[:, 0]), np.interp(target, path_s, path_xy[:, 1])
-    dx, dy = tx - rx, ty - ry
-    lx, ly = c * dx + s * dy, -s * dx + c * dy  # rear-axle frame
-    curvature = 2.0 * ly / max(lx * lx + ly * ly, 1e-3)
-    # the model turns about the box centre with slip: tan(beta) = tan(delta) / 2, yaw rate v sin(beta) / (L/2)
-    wheel = math.atan(2.0 * math.tan(math.asin(max(-1.0, min(1.0, curvature * params.wheelbase_m / 2)))))
-    return -wheel / params.max_steer_rad
-
-
-def speed_control(target_mps: float, speed_mps: float, params: EgoParams) -> tuple[float, float]:
-    """(throttle, brake) for a speed target: proportional, braking up to about 5 m/s^2."""
-    if target_mps <= 0.05 and speed_mps < 0.3:
-        return 0.0, 1.0
-    accel = (1.5 if target_mps >= speed_mps else 3.0) * (target_mps - speed_mps)  # brake harder than it speeds up
-    if accel >= 0:
-        return min(0.75, accel / params.max_accel_mps2 + 0.1 * target_mps / 10.0), 0.0
-    return 0.0, min(1.0, -accel / params.max_brake_mps2)
-
-
 @dataclass
-class _Progress:
+class Progress:
     path_xy: np.ndarray
     path_s: np.ndarray
     s_m: float
@@ -106,15 +38,15 @@ class ExpertAgent(Agent):
     cruise 6.5 m/s, 4.0 m/s through junctions and turns (LMDrive's expert speeds)."""
 
     name = "expert"
-    privileged = True
+    access = "privileged"
     cruise_mps: float = 6.5
     turn_mps: float = 4.0
     decel_mps2: float = 2.5  # comfortable braking used to plan stops
     params: EgoParams = field(default_factory=EgoParams)
 
     def reset(self, info: RouteInfo) -> None:
-        self.info = info
-        self.progress = _Progress(info.path_xy, info.path_s_m, info.start_s_m)
+        self.info = info.plan
+        self.progress = Progress(self.info.path_xy, self.info.path_s_m, self.info.start_s_m)
         self.stopped_at: dict[float, int] = {}  # stop line -> steps spent stopped there
         self.done_stops: set[float] = set()
 
@@ -211,44 +143,3 @@ class ExpertAgent(Agent):
                 best = gap if best is None else min(best, gap)
                 break
         return best
-
-
-@dataclass
-class BaselineAgent(Agent):
-    """Keeps to the route at a constant 5 m/s: no instructions, lights, stops or obstacles."""
-
-    name = "baseline"
-    privileged = True
-    speed_mps: float = 5.0
-    params: EgoParams = field(default_factory=EgoParams)
-
-    def reset(self, info: RouteInfo) -> None:
-        self.info = info
-        self.progress = _Progress(info.path_xy, info.path_s_m, info.start_s_m)
-
-    def act(self, obs: Observation) -> Control:
-        e = obs.state.ego
-        s = self.progress.update(e.x_m, e.y_m)
-        steer = pure_pursuit(e, self.info.path_xy, self.info.path_s_m, s, max(4.0, 0.9 * e.speed_mps + 3.0),
-                             self.params)
-        throttle, brake = speed_control(self.speed_mps, e.speed_mps, self.params)
-        return Control(steer, throttle, brake)
-
-
-AGENTS = {"expert": ExpertAgent, "baseline": BaselineAgent}
-
-
-def make_agent(name: str) -> Agent:
-    """An agent by name: expert, baseline, bevdriver, or any ``package.module:Class`` of your own."""
-    if name in AGENTS:
-        return AGENTS[name]()
-    if ":" in name:
-        from importlib import import_module
-
-        module, _, cls = name.partition(":")
-        return getattr(import_module(module), cls)()
-    if name == "bevdriver":  # discovered lazily: langauto knows nothing of neural networks
-        from importlib import import_module
-
-        return import_module("bevdriver.agent").BEVDriverAgent()
-    raise ValueError(f"unknown agent {name!r}: expected one of {', '.join([*AGENTS, 'bevdriver'])}")

@@ -1,0 +1,128 @@
+"""The agent interface: access levels, what an agent is told, and what it may answer.
+
+An agent is anything with ``reset(route_info)`` and ``act(observation) -> control``. It declares
+one access level, and the harness builds its :class:`Observation` with exactly that level's fields:
+
+- ``sensors``: cameras (RGB), LiDAR, speed, the instruction text and the notice text;
+- ``labels``: sensors plus the ground-truth labels (detection grid, light state, stop sign, junction,
+  birdview, depth and semantic images, LiDAR classes) and the instruction id: for studies, never for
+  leaderboard rows;
+- ``privileged``: labels plus the world state and the route (centreline, junctions, stop lines).
+
+A non-privileged :class:`RouteInfo` holds the town, the weather and an opaque episode token: the
+route reaches such an agent only through the instructions. Whatever ``act`` returns, the harness
+reads three numbers from it (:func:`control_numbers`) and builds its own Control
+(:func:`check_control`): non-finite numbers end the route, out-of-range ones are clamped and counted.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+
+import numpy as np
+
+from sumo_scenarios.ego import Control
+
+ACCESS_LEVELS = ("sensors", "labels", "privileged")
+
+
+@dataclass(frozen=True)
+class RoutePlan:
+    """The route, for privileged agents only. World frame, metres along the planned centreline."""
+
+    route_id: str
+    length_m: float
+    path_xy: np.ndarray  # (N, 2) about 1 m apart, world frame
+    path_s_m: np.ndarray  # (N,)
+    start_s_m: float
+    end_s_m: float
+    junction_spans_m: tuple[tuple[float, float], ...] = ()  # route stretches inside junctions
+    stop_lines_s_m: tuple[float, ...] = ()  # route positions of stop lines (stop-controlled approaches)
+
+
+@dataclass(frozen=True)
+class RouteInfo:
+    town: str
+    weather: str
+    episode_token: str  # random per episode: names nothing an agent could look up
+    plan: RoutePlan | None = None  # privileged only
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """The renderer's labels (``labels`` and ``privileged`` levels). Ego frame, as in the sensors."""
+
+    detection: np.ndarray  # (20, 20, 7) float32 InterFuser grid
+    light_state: str  # red | yellow | green | off | none
+    stop_sign: bool
+    junction: bool
+    bev: np.ndarray  # (S, S) uint8 CARLA classes
+    depth_m: dict  # camera name -> (H, W) float32
+    semantic: dict  # camera name -> (H, W) uint8
+    lidar_semantic: np.ndarray  # (P,) uint8
+
+
+@dataclass(frozen=True)
+class Observation:
+    step: int
+    time_s: float
+    speed_mps: float
+    instruction: str  # exactly as the harness shows it
+    notice: str = ""
+    cameras: dict | None = None  # name (front/left/right/rear) -> (H, W, 3) uint8 RGB, when the agent needs sensors
+    lidar: np.ndarray | None = None  # (P, 4) float32: x, y, z (ego frame, m), intensity
+    labels: GroundTruth | None = None  # labels / privileged only
+    instruction_id: int = -1  # labels / privileged only (-1 otherwise)
+    state: object | None = None  # the WorldState, privileged only
+
+
+class Agent:
+    name = "agent"
+    access = "sensors"  # one of ACCESS_LEVELS
+    needs_sensors = False  # render cameras and LiDAR for it every step
+
+    def reset(self, info: RouteInfo) -> None:
+        pass
+
+    def act(self, obs: Observation) -> Control:
+        raise NotImplementedError
+
+
+class InvalidControl(ValueError):
+    """What an agent answered cannot be read as three finite numbers."""
+
+
+def control_numbers(answer) -> tuple[float, float, float]:
+    """(steer, throttle, brake) from an agent's answer: an object with those attributes or a 3-sequence.
+
+    Each must be a real number (bool is not); nothing of the answer's own methods is called.
+    """
+    if isinstance(answer, (tuple, list)) and len(answer) == 3:
+        raw = tuple(answer)
+    else:
+        try:
+            raw = (answer.steer, answer.throttle, answer.brake)
+        except AttributeError:
+            raise InvalidControl(f"expected a Control or (steer, throttle, brake), got {type(answer).__name__}") from None
+    out = []
+    for name, v in zip(("steer", "throttle", "brake"), raw):
+        if isinstance(v, bool) or not isinstance(v, (numbers.Real, np.floating, np.integer)):
+            raise InvalidControl(f"{name}: expected a real number, got {type(v).__name__}")
+        out.append(float(v))
+    return out[0], out[1], out[2]
+
+
+def check_control(steer: float, throttle: float, brake: float) -> tuple[Control, int]:
+    """The harness's own Control from three numbers, and how many of them were clamped into range.
+
+    steer in [-1, 1] (+ right, CARLA's sign), throttle and brake in [0, 1]; non-finite raises.
+    """
+    vals = (steer, throttle, brake)
+    if not all(type(v) is float and math.isfinite(v) for v in vals):
+        raise InvalidControl(f"non-finite or non-float control {vals!r}")
+    lo_hi = ((-1.0, 1.0), (0.0, 1.0), (0.0, 1.0))
+    clamped = [min(hi, max(lo, v)) for v, (lo, hi) in zip(vals, lo_hi)]
+    n = sum(1 for a, b in zip(vals, clamped) if a != b)
+    return Control(*clamped), n

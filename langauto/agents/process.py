@@ -1,0 +1,170 @@
+"""The process boundary: an agent in a process of its own, spoken to with plain data.
+
+The route's process starts the agent's (a fresh ``python -m langauto.agents.worker``: nothing of the
+World, the runner or the route exists there) and talks to it over a socket pair. Observations go
+out pickled (numpy arrays, strings, floats); answers come back as tagged bytes that the harness
+parses itself, never unpickles: ``C`` + three little-endian doubles, ``K`` (reset done), ``H`` +
+JSON (hello: name and access level), ``I`` + text (an answer that is not a control), ``E`` + text
+(the agent raised). Every answer has a deadline: a hung or dead agent fails its route in seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import socket
+import struct
+import subprocess
+import sys
+from multiprocessing.connection import Connection
+
+from langauto.agents import ACCESS_LEVELS, IN_PROCESS, Agent, InvalidControl, Observation, RouteInfo
+from langauto.agents import control_numbers, load_agent
+
+MAX_ANSWER_BYTES = 1 << 16
+CONTROL = struct.Struct("<3d")
+
+
+class AgentFailure(RuntimeError):
+    """The agent failed its route: ``kind`` is agent_error | agent_timeout | agent_died | invalid_control."""
+
+    def __init__(self, kind: str, detail: str):
+        super().__init__(f"{kind}: {detail}")
+        self.kind, self.detail = kind, detail
+
+
+class InProcessAgent:
+    """One of our own agents (expert, baseline), called directly; the same answers as through a process."""
+
+    isolation = "in-process"
+
+    def __init__(self, name: str, options: dict | None = None):
+        self.agent: Agent = load_agent(name, options)
+        self.name = getattr(self.agent, "name", name)
+        self.access: str = getattr(self.agent, "access", "sensors")
+        self.needs_sensors = bool(getattr(self.agent, "needs_sensors", False))
+
+    def reset(self, info: RouteInfo) -> None:
+        try:
+            self.agent.reset(info)
+        except Exception as exc:
+            raise AgentFailure("agent_error", f"reset: {type(exc).__name__}: {exc}") from exc
+
+    def act(self, obs: Observation) -> tuple[float, float, float]:
+        try:
+            answer = self.agent.act(obs)
+        except Exception as exc:
+            raise AgentFailure("agent_error", f"{type(exc).__name__}: {exc}") from exc
+        try:
+            return control_numbers(answer)
+        except InvalidControl as exc:
+            raise AgentFailure("invalid_control", str(exc)) from None
+
+    def close(self) -> None:
+        pass
+
+
+class AgentProcess:
+    """An agent given by name or ``module:Class``, running in its own process."""
+
+    isolation = "process"
+
+    def __init__(self, name: str, options: dict | None = None, step_timeout_s: float = 5.0,
+                 first_step_timeout_s: float = 120.0):
+        self.step_timeout_s, self.first_step_timeout_s = step_timeout_s, first_step_timeout_s
+        ours, theirs = socket.socketpair()
+        env = dict(os.environ)
+        # the same imports as here (tests, the user's working folder), nothing else of this process
+        paths = [os.getcwd(), *(p for p in sys.path if p and os.path.isdir(p))]
+        env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
+        argv = [sys.executable, "-m", "langauto.agents.worker", str(theirs.fileno()), str(os.getpid()), name,
+                json.dumps(options or {})]
+        self.proc = subprocess.Popen(argv, pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL,
+                                     close_fds=True)
+        theirs.close()
+        self.conn = Connection(ours.detach())
+        self._first = True
+        tag, body = self._answer(first_step_timeout_s, "starting")
+        if tag != b"H":
+            self.close()
+            raise AgentFailure("agent_error", f"starting: {self._text(tag, body)}")
+        try:
+            hello = json.loads(body.decode())
+            access, agent_name, needs = hello["access"], hello["name"], hello["needs_sensors"]
+            if access not in ACCESS_LEVELS or not isinstance(agent_name, str) or not isinstance(needs, bool):
+                raise ValueError(access)
+        except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+            self.close()
+            raise AgentFailure("agent_error", "starting: a malformed hello") from None
+        self.access, self.name, self.needs_sensors = access, agent_name[:100], needs
+
+    def reset(self, info: RouteInfo) -> None:
+        self._send(("reset", info))
+        tag, body = self._answer(self.first_step_timeout_s, "reset")
+        if tag != b"K":
+            raise AgentFailure("agent_error", f"reset: {self._text(tag, body)}")
+
+    def act(self, obs: Observation) -> tuple[float, float, float]:
+        self._send(("act", obs))
+        timeout = self.first_step_timeout_s if self._first else self.step_timeout_s
+        tag, body = self._answer(timeout, f"step {obs.step}")
+        self._first = False
+        if tag == b"C" and len(body) == CONTROL.size:
+            return CONTROL.unpack(body)
+        if tag == b"I":
+            raise AgentFailure("invalid_control", body.decode("utf-8", "replace")[:300])
+        raise AgentFailure("agent_error", self._text(tag, body))
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.conn.send_bytes(pickle.dumps(("close",)))
+                self.proc.wait(timeout=2.0)
+            except (OSError, subprocess.TimeoutExpired):
+                pass
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self.conn.close()
+
+    # ------------------------------------------------------------------ wire
+    def _send(self, msg) -> None:
+        try:
+            self.conn.send_bytes(pickle.dumps(msg, protocol=5))
+        except OSError:
+            raise AgentFailure("agent_died", f"the agent's process is gone (exit code {self._exit_code()})") from None
+
+    def _answer(self, timeout_s: float, what: str) -> tuple[bytes, bytes]:
+        try:
+            ready = self.conn.poll(timeout_s)
+        except OSError:
+            ready = True  # a closed socket: recv tells
+        if not ready:
+            self.proc.kill()
+            raise AgentFailure("agent_timeout", f"no answer within {timeout_s:g} s ({what})")
+        try:
+            data = self.conn.recv_bytes(MAX_ANSWER_BYTES)
+        except (EOFError, OSError):
+            raise AgentFailure("agent_died", f"the agent's process ended ({what}, exit code {self._exit_code()})") from None
+        return data[:1], data[1:]
+
+    def _exit_code(self):
+        try:
+            return self.proc.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
+            return None
+
+    @staticmethod
+    def _text(tag: bytes, body: bytes) -> str:
+        if tag == b"E":
+            return body.decode("utf-8", "replace")[-300:]
+        return f"an unexpected answer (tag {tag!r})"
+
+
+def start_agent(name: str, options: dict | None = None, step_timeout_s: float = 5.0,
+                first_step_timeout_s: float = 120.0):
+    """Our own agents in-process, every other one behind the process boundary."""
+    if name in IN_PROCESS:
+        return InProcessAgent(name, options)
+    return AgentProcess(name, options, step_timeout_s, first_step_timeout_s)

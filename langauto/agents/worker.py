@@ -1,0 +1,72 @@
+"""The agent's side of the process boundary: ``python -m langauto.agents.worker FD PARENT_PID NAME OPTIONS``.
+
+Builds the agent, says hello (its name and access level), then answers each request: ``reset``
+with ``K``, ``act`` with ``C`` + three doubles (read from the agent's answer by
+:func:`~langauto.agents.base.control_numbers`; nothing of the answer's own methods runs in the
+harness). An exception in the agent is answered with ``E`` and its traceback's tail.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import pickle
+import signal
+import struct
+import sys
+import traceback
+from multiprocessing.connection import Connection
+
+CONTROL = struct.Struct("<3d")
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    try:
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: go when the route's process goes
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent_pid:
+        os._exit(0)
+
+
+def main(argv: list[str]) -> int:
+    fd, parent_pid, name, options = int(argv[0]), int(argv[1]), argv[2], json.loads(argv[3])
+    _die_with_parent(parent_pid)
+    conn = Connection(fd)
+    try:
+        from langauto.agents import load_agent
+
+        agent = load_agent(name, options)
+        hello = {"name": str(getattr(agent, "name", name)), "access": getattr(agent, "access", "sensors"),
+                 "needs_sensors": bool(getattr(agent, "needs_sensors", False))}
+        conn.send_bytes(b"H" + json.dumps(hello).encode())
+    except Exception:
+        conn.send_bytes(b"E" + traceback.format_exc()[-1500:].encode())
+        return 1
+    from langauto.agents.base import InvalidControl, control_numbers
+
+    while True:
+        try:
+            msg = pickle.loads(conn.recv_bytes())
+        except EOFError:
+            return 0
+        if msg[0] == "close":
+            return 0
+        try:
+            if msg[0] == "reset":
+                agent.reset(msg[1])
+                conn.send_bytes(b"K")
+                continue
+            answer = agent.act(msg[1])
+        except Exception:
+            conn.send_bytes(b"E" + f"{traceback.format_exc()[-1500:]}".encode())
+            continue
+        try:
+            conn.send_bytes(b"C" + CONTROL.pack(*control_numbers(answer)))
+        except InvalidControl as exc:
+            conn.send_bytes(b"I" + str(exc).encode())
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
