@@ -149,21 +149,59 @@ def _run(args) -> int:
     from langauto.routes import default_route_file, load_routes
     from langauto.runner import RunConfig, run_benchmark
 
-    files = [Path(args.routes)] if args.routes else [default_route_file(t) for t in args.tier]
-    routes = [r for f in files for r in load_routes(f) if not args.towns or r.town in args.towns]
+    if args.route_seed is not None:  # fresh routes no agent has seen (the committed files are public)
+        from langauto.routes import DEFAULT_COUNTS, benchmark_routes
+        from towns import TOWN_NAMES
+
+        towns = tuple(t for t in TOWN_NAMES if not args.towns or t in args.towns)
+        routes = benchmark_routes(towns, {t: DEFAULT_COUNTS[t] for t in args.tier}, args.route_seed)
+    else:
+        files = [Path(args.routes)] if args.routes else [default_route_file(t) for t in args.tier]
+        routes = [r for f in files for r in load_routes(f) if not args.towns or r.town in args.towns]
     if not routes:
         print("error: no routes selected", file=sys.stderr)
         return 2
+    options = _agent_options(args)
     cfg = RunConfig(agent=args.agent, reps=args.reps, seed=args.seed,
                     instructions=INSTRUCTION_PRESETS[args.instructions], traffic_scale=args.traffic_scale,
                     pedestrians=args.pedestrians, rig=args.rig,
-                    record_dir=str(Path(args.out) / "recordings") if args.record else "")
+                    record_dir=str(Path(args.out) / "recordings") if args.record else "",
+                    wall_timeout_s=args.wall_timeout_s, agent_options=options,
+                    agent_step_timeout_s=args.agent_step_timeout_s,
+                    agent_first_step_timeout_s=args.agent_first_step_timeout_s, episode_logs=args.episode_logs,
+                    route_seed=args.route_seed)
     rows = run_benchmark(routes, cfg, Path(args.out), workers=args.workers, progress=not args.quiet,
                          backend=args.backend, address=args.address)
     paths = write_reports(rows, Path(args.out), f"LangAuto-SUMO: {args.agent}, {', '.join(args.tier)}")
     print(paths["md"].read_text())
     print("wrote " + ", ".join(str(p) for p in [Path(args.out) / "results.jsonl", *paths.values()]))
     return 0
+
+
+def _agent_options(args) -> dict:
+    """--agent-option KEY=VALUE (VALUE read as JSON when it parses, else as a string); --checkpoint DIR."""
+    import json
+
+    options = {}
+    for item in args.agent_option or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.isidentifier():
+            raise SystemExit(f"error: --agent-option expects KEY=VALUE, got {item!r}")
+        try:
+            options[key] = json.loads(value)
+        except json.JSONDecodeError:
+            options[key] = value
+    if args.checkpoint:
+        options["checkpoint"] = str(Path(args.checkpoint).resolve())
+    return options
+
+
+def _rescore(args) -> int:
+    from langauto.runner import rescore
+
+    report = rescore(Path(args.dir))
+    print(report.summary())
+    return 0 if report.identical else 1
 
 
 def _collect(args) -> int:
@@ -228,7 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run an agent closed-loop on benchmark routes and score it",
                          formatter_class=fmt)
-    run.add_argument("--agent", default="expert", help="expert, baseline or bevdriver")
+    run.add_argument("--agent", default="expert", help="expert, baseline, bevdriver or package.module:Class")
     run.add_argument("--tier", nargs="+", choices=["tiny", "short", "long"], default=["tiny"], help="route tiers")
     run.add_argument("--towns", nargs="+", help="only these towns")
     run.add_argument("--routes", help="a route JSON instead of the committed benchmark files")
@@ -244,8 +282,26 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--backend", choices=["local", "ray"], default="local", help="local processes or Ray tasks")
     run.add_argument("--address", help="a Ray cluster address (with --backend ray)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--route-seed", type=int, help="generate fresh routes with this seed for the tiers and towns "
+                     "asked for, instead of the committed (public) files; use a large secret number")
+    run.add_argument("--episode-logs", action="store_true",
+                     help="keep each route's per-step log in OUT/episodes (for langauto rescore)")
+    run.add_argument("--agent-step-timeout-s", type=float, default=5.0,
+                     help="an agent that does not answer a step within this fails its route")
+    run.add_argument("--agent-first-step-timeout-s", type=float, default=120.0,
+                     help="the same for starting the agent, its reset and its first step")
+    run.add_argument("--wall-timeout-s", type=float, default=900.0,
+                     help="a route's process running longer than this is killed (its log so far is scored)")
+    run.add_argument("--agent-option", action="append", metavar="KEY=VALUE",
+                     help="a keyword argument for the agent's class (repeatable; VALUE as JSON or a string)")
+    run.add_argument("--checkpoint", help="the agent's checkpoint folder (bevdriver): --agent-option checkpoint=DIR")
     run.add_argument("--out", required=True, help="results folder (resumes what is already there)")
     run.set_defaults(func=_run)
+
+    rsc = sub.add_parser("rescore", help="recompute every result row of a run from its episode logs alone",
+                         formatter_class=fmt)
+    rsc.add_argument("dir", help="a run folder written with --episode-logs")
+    rsc.set_defaults(func=_rescore)
 
     co = sub.add_parser("collect", help="record a training dataset with the expert", formatter_class=fmt)
     co.add_argument("--split", choices=["train", "val"], default="train", help="train: no held-out weathers")

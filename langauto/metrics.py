@@ -1,7 +1,11 @@
 """CARLA leaderboard 1.0 scoring, as pure functions of an :class:`~langauto.episode.EpisodeLog`.
 
-- Route completion (RC): share of the route's 1 m waypoints passed (a waypoint is passed when the
-  ego is beyond it along the route direction and near it).
+- Route completion (RC), LB-1.0's RouteCompletionTest: the route is interpolated at 1 m; each step,
+  of the waypoints from the current one to ``RC_WINDOW`` ahead, the farthest whose forward plane
+  the ego has crossed (ego minus waypoint, dotted with the route's direction there, > 0) becomes
+  current; RC = distance along the route to the current waypoint / route length. Completed when
+  RC > 99 % and the ego is within 10 m of the end (then RC = 100). A failure keeps the RC and the
+  infractions it had reached.
 - Infractions with LB-1.0 penalties: pedestrian 0.50, vehicle (and cyclist) 0.60, static/layout 0.65,
   red light 0.70, stop sign 0.80; collisions with the same actor within 5 s count once.
 - Off-route: IS is multiplied by (1 - % of the route driven outside the route's lanes / 100).
@@ -23,7 +27,7 @@ from langauto.episode import EpisodeLog
 PENALTY = {"collision_pedestrian": 0.50, "collision_vehicle": 0.60, "collision_layout": 0.65,
            "red_light": 0.70, "stop_sign": 0.80}
 DEDUP_S = 5.0
-PASS_RADIUS_M = 6.0
+RC_WINDOW = 4  # LB-1.0 looks 2 waypoints ahead per 0.05 s tick (20 Hz); at our 10 Hz that is 4 per step
 DEVIATION_M = 30.0
 BLOCKED_S = 180.0
 BLOCKED_MPS = 0.1
@@ -57,6 +61,8 @@ class RouteResult:
     per_km: dict[str, float]
     misleading_shown: int
     misleading_complied: int
+    controls_clamped: int = 0  # steps whose control was clamped into range
+    following: dict = field(default_factory=dict)  # family -> [reached, carried out]
     events: list = field(default_factory=list)
 
     def as_dict(self) -> dict:
@@ -64,25 +70,23 @@ class RouteResult:
                 "infractions": self.infractions, "off_route_pct": round(self.off_route_pct, 3),
                 "distance_m": round(self.distance_m, 2), "duration_s": round(self.duration_s, 2),
                 "per_km": {k: round(v, 3) for k, v in self.per_km.items()},
-                "misleading_shown": self.misleading_shown, "misleading_complied": self.misleading_complied}
+                "misleading_shown": self.misleading_shown, "misleading_complied": self.misleading_complied,
+                "controls_clamped": self.controls_clamped, "following": self.following}
 
 
 def passed_waypoints(waypoints: np.ndarray, xy: np.ndarray, start: int = 0) -> int:
-    """How many leading waypoints are passed at position ``xy``, given ``start`` were before (monotone)."""
+    """The current waypoint index after a step at ``xy`` (LB-1.0's rule), given ``start`` before it."""
     n = len(waypoints)
     i = start
-    while i < n:
-        tangent = waypoints[i + 1] - waypoints[i] if i + 1 < n else waypoints[i] - waypoints[max(i - 1, 0)]
-        d = xy - waypoints[i]
-        if np.hypot(*d) <= PASS_RADIUS_M and float(np.dot(d, tangent)) >= 0.0:
-            i += 1
-        else:
-            break
+    for k in range(start, min(start + RC_WINDOW + 1, n)):
+        tangent = waypoints[k + 1] - waypoints[k] if k + 1 < n else waypoints[k] - waypoints[max(k - 1, 0)]
+        if float(np.dot(xy - waypoints[k], tangent)) > 0.0:
+            i = k
     return i
 
 
 def route_progress(log: EpisodeLog) -> list[int]:
-    """Waypoints passed after each step."""
+    """The current waypoint index after each step."""
     wp = np.asarray(log.waypoints, dtype=float)
     out, k = [], 0
     for rec in log.steps:
@@ -91,11 +95,18 @@ def route_progress(log: EpisodeLog) -> list[int]:
     return out
 
 
+def completion_pct(waypoints: np.ndarray, index: int) -> float:
+    """RC in percent with the ego at waypoint ``index``: metres along the route to it / route length."""
+    seg = np.hypot(*np.diff(waypoints, axis=0).T)
+    total = float(seg.sum())
+    return 100.0 * float(seg[:index].sum()) / total if total > 0 else 0.0
+
+
 def route_completion(log: EpisodeLog) -> float:
     n = len(log.waypoints)
     if n <= 1 or not log.steps:
         return 0.0
-    return 100.0 * min(route_progress(log)[-1], n) / n
+    return completion_pct(np.asarray(log.waypoints, dtype=float), route_progress(log)[-1])
 
 
 def deviated(waypoints: np.ndarray, passed: int, xy: np.ndarray) -> bool:
@@ -119,7 +130,8 @@ def infractions(log: EpisodeLog) -> list[Infraction]:
     last_seen: dict[str, int] = {}
     window = int(round(DEDUP_S / log.dt_s))
     for rec in log.steps:
-        for kind, other in rec.collisions:
+        for c in rec.collisions:
+            kind, other = c["kind"], c["id"]
             key = f"{kind}:{other}"
             if key in last_seen and rec.step - last_seen[key] <= window:
                 continue  # within 5 s of the last counted hit on this actor
@@ -178,6 +190,58 @@ def misleading(log: EpisodeLog) -> tuple[int, int]:
     return len(windows), complied
 
 
+FOLLOW_LATERAL_M = 1.5
+STATUS = {"completed": "Completed", "timeout": "Failed - timeout", "route_deviation": "Failed - route deviation",
+          "agent_blocked": "Failed - agent blocked", "crash": "Failed - crash", "agent_error": "Failed - agent error",
+          "agent_timeout": "Failed - agent timeout", "agent_died": "Failed - agent died",
+          "invalid_control": "Failed - invalid control", "": "Failed - not finished"}
+
+
+def status_of(log: EpisodeLog) -> str:
+    base = STATUS.get(log.termination, log.termination)
+    return f"{base}: {log.crash}" if log.crash else base
+
+
+def controls_clamped(log: EpisodeLog) -> int:
+    """Steps whose control the harness had to clamp into range (as sent != as applied)."""
+    return sum(1 for r in log.steps if tuple(r.sent) != tuple(r.applied))
+
+
+def instruction_following(log: EpisodeLog) -> dict[str, list[int]]:
+    """Per instruction family: [reached, carried out] over the genuine navigation instructions.
+
+    An instruction is reached when the ego's route progress gets to the point where its manoeuvre is
+    done (the end of the junction it names, the end of a lane change's window). It is carried out
+    when, there, the ego is on the route's lanes within 1.5 m of the route centreline, which carries
+    the manoeuvre (the turn at that junction, the lane after the change). "Start driving" and
+    follow-the-road instructions are not counted.
+    """
+    if not log.timeline or not log.steps or not log.waypoint_s_m:
+        return {}
+    wp_s = np.asarray(log.waypoint_s_m, dtype=float)
+    prog = route_progress(log)
+    own = set(log.route_edges)
+    nodes = tuple(f":{nd}_" for nd in log.junction_nodes)
+    out: dict[str, list[int]] = {}
+    for ins in log.timeline:
+        family = ins["family"].removesuffix("d")  # a distance variant counts with its family
+        if ins.get("misleading") or family in ("Other", "Follow-02", "Notice"):
+            continue
+        target = int(np.searchsorted(wp_s, ins["end_s_m"]))
+        if target >= len(wp_s) or target <= 0:
+            continue  # its manoeuvre lies outside the scored stretch
+        k = next((i for i, p in enumerate(prog) if p >= target), None)
+        entry = out.setdefault(family, [0, 0])
+        if k is None:
+            continue
+        entry[0] += 1
+        r = log.steps[k]
+        on_lanes = r.edge_id in own or (r.edge_id.startswith(":") and r.edge_id.startswith(nodes))
+        if on_lanes and abs(r.lateral_m) <= FOLLOW_LATERAL_M:
+            entry[1] += 1
+    return {k: v for k, v in sorted(out.items()) if v[0] > 0}
+
+
 def evaluate(log: EpisodeLog) -> RouteResult:
     rc = 100.0 if log.termination == "completed" else route_completion(log)
     found = infractions(log)
@@ -192,9 +256,7 @@ def evaluate(log: EpisodeLog) -> RouteResult:
     distance = sum(math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) for a, b in zip(log.steps, log.steps[1:]))
     km = max(distance / 1000.0, 1e-6)
     shown, complied = misleading(log)
-    status = {"completed": "Completed", "timeout": "Failed - timeout", "route_deviation": "Failed - route deviation",
-              "agent_blocked": "Failed - agent blocked", "crash": f"Failed - crash: {log.crash}",
-              "": "Failed - not finished"}.get(log.termination, log.termination)
-    return RouteResult(rc, is_, rc * is_, status, counts, off, distance, len(log.steps) * log.dt_s,
-                       {k: v / km for k, v in counts.items()}, shown, complied,
+    return RouteResult(rc, is_, rc * is_, status_of(log), counts, off, distance, len(log.steps) * log.dt_s,
+                       {k: v / km for k, v in counts.items()}, shown, complied, controls_clamped(log),
+                       instruction_following(log),
                        [{"kind": i.kind, "step": i.step, "other": i.other} for i in found])

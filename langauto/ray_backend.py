@@ -2,7 +2,8 @@
 
 Each task runs one route in a Ray worker process that is not reused (``max_calls=1``: libsumo is
 one simulation per process), returns its result row, and the driver writes it the moment it
-arrives, as the local pool does. A task that raises or whose worker dies becomes that route's
+arrives, as the local pool does. Episode logs go to ``--out/episodes`` from the worker, so on a
+cluster ``--out`` must be on a file system the workers share. A task that raises or whose worker dies becomes that route's
 failure. Without ``--address`` a local Ray instance with ``workers`` CPUs is started and stopped.
 """
 
@@ -11,25 +12,17 @@ from __future__ import annotations
 from collections.abc import Callable
 
 
-def _task(route_d: dict, rep: int, cfg_d: dict) -> dict:
-    import traceback
+def _task(route_d: dict, rep: int, cfg_d: dict, out_dir: str) -> dict:
+    from langauto.runner import route_task
 
-    from langauto.routes import Route
-    from langauto.runner import _cfg_from_dict, failure_row, run_route
-
-    route, cfg = Route.from_dict(route_d), _cfg_from_dict(cfg_d)
-    try:
-        return run_route(route, rep, cfg)[0]
-    except Exception as exc:
-        row = failure_row(route, rep, cfg, f"{type(exc).__name__}: {exc}".splitlines()[0][:300])
-        row["traceback"] = traceback.format_exc()[-2000:]
-        return row
+    return route_task(route_d, rep, cfg_d, out_dir)
 
 
-def run_with_ray(tasks: list, cfg, workers: int, address: str | None, write: Callable[[dict], None]) -> None:
+def run_with_ray(tasks: list, cfg, workers: int, address: str | None, write: Callable[[dict], None],
+                 out_dir) -> None:
     import ray
 
-    from langauto.runner import _cfg_to_dict, failure_row
+    from langauto.runner import _cfg_to_dict, salvage
 
     from langauto.runner import single_threaded_children
 
@@ -43,7 +36,7 @@ def run_with_ray(tasks: list, cfg, workers: int, address: str | None, write: Cal
         cfg_d = _cfg_to_dict(cfg)
         import time
 
-        refs = {remote.remote(route.as_dict(), rep, cfg_d): (route, rep) for route, rep in tasks}
+        refs = {remote.remote(route.as_dict(), rep, cfg_d, str(out_dir)): (route, rep) for route, rep in tasks}
         started: dict = {}  # ref -> when it was first seen running (queued tasks do not count)
         while refs:
             done, waiting = ray.wait(list(refs), num_returns=1, timeout=1.0)
@@ -52,7 +45,7 @@ def run_with_ray(tasks: list, cfg, workers: int, address: str | None, write: Cal
                 try:
                     row = ray.get(ref)
                 except Exception as exc:  # the worker died (a libsumo crash, a kill)
-                    row = failure_row(route, rep, cfg, f"ray task failed: {type(exc).__name__}")
+                    row = salvage(route, rep, cfg, out_dir, f"ray task failed: {type(exc).__name__}", 0.0)
                 write(row)
             now = time.monotonic()
             running = waiting[: max(1, workers)]  # Ray runs at most `workers` at once locally
@@ -61,7 +54,8 @@ def run_with_ray(tasks: list, cfg, workers: int, address: str | None, write: Cal
                 if now - started[ref] > cfg.wall_timeout_s:
                     ray.cancel(ref, force=True)
                     route, rep = refs.pop(ref)
-                    write(failure_row(route, rep, cfg, f"process timeout after {cfg.wall_timeout_s:.0f} s"))
+                    write(salvage(route, rep, cfg, out_dir, f"process timeout after {cfg.wall_timeout_s:.0f} s",
+                                  cfg.wall_timeout_s))
     finally:
         if started:
             ray.shutdown()

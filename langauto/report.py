@@ -36,17 +36,19 @@ def _rep_means(rows: list[dict], key: str) -> list[float]:
 
 
 def summarise(rows: list[dict]) -> list[dict]:
-    """One line per (tier, town), per tier over all towns, and overall."""
-    groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    """One line per (access level, tier, town), per tier over all towns, and overall: rows of different
+    access levels never share a line."""
+    groups: dict[tuple[str, str, str], list[dict]] = defaultdict(list)
     for r in rows:
-        groups[(r["tier"], r["town"])].append(r)
-        groups[(r["tier"], "all")].append(r)
-        groups[("all", "all")].append(r)
+        level = r.get("access", "unknown")
+        groups[(level, r["tier"], r["town"])].append(r)
+        groups[(level, r["tier"], "all")].append(r)
+        groups[(level, "all", "all")].append(r)
     order = {"tiny": 0, "short": 1, "long": 2, "all": 3}
     out = []
-    for (tier, town), rs in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], 9), kv[0][1] == "all",
-                                                                   kv[0][1])):
-        line = {"tier": tier, "town": town, "routes": len({r["route_id"] for r in rs}),
+    for (level, tier, town), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], 9),
+                                                                          kv[0][2] == "all", kv[0][2])):
+        line = {"access": level, "tier": tier, "town": town, "routes": len({r["route_id"] for r in rs}),
                 "reps": len({r["rep"] for r in rs})}
         for key, name in (("ds", "DS"), ("rc", "RC"), ("is", "IS")):
             m, ci = mean_ci(_rep_means(rs, key))
@@ -59,6 +61,13 @@ def summarise(rows: list[dict]) -> list[dict]:
             line[f"{inf}_per_km"] = n / km if km > 0 else 0.0
         shown = sum(r.get("misleading_shown", 0) for r in rs)
         line["misleading_compliance"] = (sum(r.get("misleading_complied", 0) for r in rs) / shown) if shown else math.nan
+        reached = sum(v[0] for r in rs for v in r.get("following", {}).values())
+        line["following"] = (sum(v[1] for r in rs for v in r.get("following", {}).values()) / reached
+                             if reached else math.nan)
+        for family in sorted({f for r in rs for f in r.get("following", {})}):
+            n = sum(r.get("following", {}).get(family, [0, 0])[0] for r in rs)
+            line[f"following_{family}"] = sum(r.get("following", {}).get(family, [0, 0])[1] for r in rs) / n
+        line["controls_clamped"] = sum(r.get("controls_clamped", 0) for r in rs)
         line["completed"] = sum(1 for r in rs if r["status"] == "Completed")
         line["failed"] = len(rs) - line["completed"]
         out.append(line)
@@ -66,20 +75,23 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 
 def markdown(summary: list[dict], title: str = "LangAuto-SUMO results") -> str:
-    head = ("| tier | town | routes x reps | DS | RC | IS | ped | veh | layout | red | stop | infr./km | "
-            "misleading ok | done |")
-    lines = [f"# {title}", "", head, "|" + "---|" * 14]
+    head = ("| access | tier | town | routes x reps | DS | RC | IS | ped | veh | layout | red | stop | infr./km | "
+            "misleading ok | following | done |")
+    lines = [f"# {title}", "", head, "|" + "---|" * 16]
     for s in summary:
         per_km = sum(s[f"{k}_per_km"] for k in INFRACTIONS)
         mis = "n/a" if math.isnan(s["misleading_compliance"]) else f"{100 * s['misleading_compliance']:.0f}%"
-        lines.append(f"| {s['tier']} | {s['town']} | {s['routes']} x {s['reps']} | "
+        fol = "n/a" if math.isnan(s["following"]) else f"{100 * s['following']:.0f}%"
+        lines.append(f"| {s['access']} | {s['tier']} | {s['town']} | {s['routes']} x {s['reps']} | "
                      f"{s['DS']:.1f} ± {s['DS_ci95']:.1f} | {s['RC']:.1f} ± {s['RC_ci95']:.1f} | "
                      f"{s['IS']:.3f} ± {s['IS_ci95']:.3f} | {s['collision_pedestrian']} | {s['collision_vehicle']} | "
-                     f"{s['collision_layout']} | {s['red_light']} | {s['stop_sign']} | {per_km:.2f} | {mis} | "
+                     f"{s['collision_layout']} | {s['red_light']} | {s['stop_sign']} | {per_km:.2f} | {mis} | {fol} | "
                      f"{s['completed']}/{s['completed'] + s['failed']} |")
     lines += ["", "DS, RC in percent, IS in 0..1: mean over repetitions ± half-width of the 95 % interval "
                   "(Student t over repetitions; 0 with one repetition). Infractions are counts over all "
-                  "routes and repetitions."]
+                  "routes and repetitions. access: the agent's access level (sensors, labels, privileged); only "
+                  "sensors rows are leaderboard rows. following: genuine navigation instructions carried out where "
+                  "they asked, of those reached (per instruction family in summary.csv)."]
     return "\n".join(lines) + "\n"
 
 
@@ -89,7 +101,8 @@ def write_reports(rows: list[dict], out_dir: Path, title: str = "LangAuto-SUMO r
     paths = {"md": out_dir / "summary.md", "csv": out_dir / "summary.csv"}
     paths["md"].write_text(markdown(summary, title))
     with paths["csv"].open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(summary[0].keys()) if summary else ["tier"])
+        names = list(dict.fromkeys(k for s in summary for k in s)) or ["access", "tier"]
+        w = csv.DictWriter(f, fieldnames=names, restval="")
         w.writeheader()
         for s in summary:
             w.writerow({k: (round(v, 4) if isinstance(v, float) else v) for k, v in s.items()})
@@ -107,13 +120,15 @@ def _plots(summary: list[dict], out_dir: Path) -> dict[str, Path]:
     out = {}
     if not towns:
         return out
-    labels = [f"{s['town']}\n{s['tier']}" for s in towns]
+    several = len({s["access"] for s in towns}) > 1
+    labels = [f"{s['town']}\n{s['tier']}" + (f"\n{s['access']}" if several else "") for s in towns]
+    levels = ", ".join(sorted({s["access"] for s in towns}))
     fig, ax = plt.subplots(figsize=(max(5, 0.8 * len(towns) + 2), 3.5))
     ax.bar(range(len(towns)), [s["DS"] for s in towns], yerr=[s["DS_ci95"] for s in towns], color="#3b7dd8")
     ax.set_xticks(range(len(towns)), labels, fontsize=8)
     ax.set_ylabel("Driving score")
     ax.set_ylim(0, 105)
-    ax.set_title("DS per town (95 % interval over repetitions)")
+    ax.set_title(f"DS per town (95 % interval over repetitions); access: {levels}", fontsize=9)
     fig.tight_layout()
     out["ds_png"] = out_dir / "ds_per_town.png"
     fig.savefig(out["ds_png"], dpi=100)
@@ -127,7 +142,7 @@ def _plots(summary: list[dict], out_dir: Path) -> dict[str, Path]:
     ax.set_xticks(range(len(towns)), labels, fontsize=8)
     ax.set_ylabel("infractions per km")
     ax.legend(fontsize=7)
-    ax.set_title("Infractions per km")
+    ax.set_title(f"Infractions per km; access: {levels}", fontsize=9)
     fig.tight_layout()
     out["infractions_png"] = out_dir / "infractions_per_km.png"
     fig.savefig(out["infractions_png"], dpi=100)

@@ -15,6 +15,8 @@ import math
 import multiprocessing
 import os
 import queue
+import secrets
+import tempfile
 import time
 import traceback
 import zlib
@@ -23,10 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from langauto.agents import Observation, RouteInfo, RoutePlan, make_agent
-from langauto.episode import EpisodeLog, StepRecord
+from langauto.agents import IN_PROCESS, GroundTruth, InvalidControl, Observation, RouteInfo, RoutePlan, check_control
+from langauto.episode import EpisodeLog, EpisodeWriter, StepRecord, compress, finish_partial, read_episode
 from langauto.instructions import InstructionConfig, Instructor
-from langauto.metrics import COMPLETE_END_M, COMPLETE_RC, deviated, evaluate, passed_waypoints, timeout_s
+from langauto.metrics import (COMPLETE_END_M, COMPLETE_RC, completion_pct, deviated, evaluate, passed_waypoints,
+                              timeout_s)
 from langauto.routes import Route
 from sumo_scenarios.scenario import EgoSpec, PedestrianSpec, Scenario, TrafficSpec
 from sumo_scenarios.sim import DT_S, World
@@ -35,6 +38,9 @@ from towns.netfile import directions_from, edge_infos, net_geometry
 LMDRIVE_VEHICLES = {"Town01": 120, "Town02": 100, "Town03": 120, "Town04": 200, "Town05": 120, "Town06": 150,
                     "Town07": 110, "Town10": 120}
 TIMING_FIELDS = ("wall_s", "steps_per_s")
+# settings that do not change a score: a folder may be resumed with other values
+UNSCORED = ("reps", "record_dir", "wall_timeout_s", "episode_logs", "agent_step_timeout_s",
+            "agent_first_step_timeout_s")
 
 
 @dataclass(frozen=True)
@@ -49,10 +55,17 @@ class RunConfig:
     record_dir: str = ""  # write one rerun file per route and repetition here
     render_sensors: bool = False  # render the rig every step even if the agent does not use it (timing)
     wall_timeout_s: float = 900.0  # a route whose process runs longer is killed and recorded as failed
+    agent_options: dict = dataclasses.field(default_factory=dict)  # keyword arguments for the agent's class
+    agent_step_timeout_s: float = 5.0  # an agent that does not answer a step within this fails the route
+    agent_first_step_timeout_s: float = 120.0  # for starting, reset and the first step (a model loads)
+    episode_logs: bool = False  # keep each route's per-step log (OUT/episodes/*.jsonl.gz)
+    route_seed: int | None = None  # routes generated with this seed instead of the committed files
 
     def __post_init__(self):
         if self.reps < 1 or self.traffic_scale < 0 or self.pedestrians < 0:
             raise ValueError("RunConfig: reps >= 1, traffic_scale >= 0 and pedestrians >= 0")
+        if not (self.agent_step_timeout_s > 0 and self.agent_first_step_timeout_s > 0 and self.wall_timeout_s > 0):
+            raise ValueError("RunConfig: timeouts must be positive")
 
 
 def route_seed(base: int, route_id: str, rep: int) -> int:
@@ -135,72 +148,148 @@ def route_frame(world: World, route: Route) -> RouteFrame:
     return RouteFrame(waypoints, wp_s, lines, plan)
 
 
-def run_route(route: Route, rep: int, cfg: RunConfig) -> tuple[dict, EpisodeLog]:
-    """Drive one route once: the visible loop. Returns (result row, episode log)."""
+def observation(access: str, step: int, st, shown, frame) -> Observation:
+    """What an agent of ``access`` level is told this step: exactly that level's fields."""
+    cameras = lidar = labels = None
+    if frame is not None:
+        cameras = {name: cam.rgb for name, cam in frame.cameras.items()}
+        lidar = frame.lidar
+        if access != "sensors":
+            lb = frame.labels
+            labels = GroundTruth(lb.detection, lb.light_state, lb.stop_sign, lb.junction, lb.bev,
+                                 {n: c.depth_m for n, c in frame.cameras.items() if c.depth_m is not None},
+                                 {n: c.semantic for n, c in frame.cameras.items() if c.semantic is not None},
+                                 frame.lidar_semantic)
+    return Observation(step, st.time_s, st.ego.speed_mps, shown.text, shown.notice, cameras, lidar, labels,
+                       shown.id if access != "sensors" else -1, st if access == "privileged" else None)
+
+
+def row_meta(route: Route, rep: int, cfg: RunConfig, access: str, isolation: str) -> dict:
+    """The result row's fields that are not scores (written into the episode log's header)."""
+    return {"route_id": route.id, "town": route.town, "tier": route.tier, "rep": rep,
+            "seed": route_seed(cfg.seed, route.id, rep), "agent": cfg.agent, "access": access,
+            "isolation": isolation, "weather": route.weather, "route_length_m": round(route.length_m, 1),
+            "route_seed": cfg.route_seed}
+
+
+def row_of(log: EpisodeLog, meta: dict, end: dict) -> dict:
+    """A result row from an episode log alone: what ``langauto rescore`` recomputes."""
+    return {**meta, **evaluate(log).as_dict(), **{k: end[k] for k in (*TIMING_FIELDS, "traceback") if k in end}}
+
+
+def run_route(route: Route, rep: int, cfg: RunConfig, log_path: Path | None = None) -> tuple[dict, EpisodeLog]:
+    """Drive one route once: the visible loop. Returns (result row, episode log).
+
+    The log is written to ``log_path`` as the route runs (plain JSONL; a temporary file if none is
+    given). The agent runs behind the process boundary unless it is one of ours (expert, baseline).
+    """
+    from langauto.agents.process import AgentFailure, start_agent
+
     sc = scenario_for(route, rep, cfg)
-    agent = make_agent(cfg.agent)
     t0 = time.perf_counter()
-    with World(sc, route=route.edges, start_s_m=route.start_s_m) as world:
-        st = world.start()
-        frame_of_route = route_frame(world, route)
-        waypoints, wp_s = frame_of_route.waypoints, frame_of_route.waypoint_s_m
-        nodes = sorted({s.node_id for s in world.plan.steps if s.kind == "junction"})
-        log = EpisodeLog(route.id, route.town, route.tier, rep, sc.seed, DT_S, [tuple(w) for w in waypoints.tolist()],
-                         list(route.edges), nodes, frame_of_route.stop_lines)
-        instructor = Instructor(route, cfg.instructions, sc.seed, instruction_context(world))
-        privileged = agent.access == "privileged"
-        agent.reset(RouteInfo(route.town, route.weather, "", frame_of_route.plan if privileged else None))
-        sensors = recorder = None
-        if agent.needs_sensors or cfg.record_dir or cfg.render_sensors:
-            from sumo_scenarios.sensors.render import Sensors
-            from sumo_scenarios.sensors.rig import PRESETS
+    tmp = None
+    if log_path is None:
+        tmp = tempfile.TemporaryDirectory(prefix="langauto-episode-")
+        log_path = Path(tmp.name) / "episode.jsonl"
+    agent = start_agent(cfg.agent, cfg.agent_options, cfg.agent_step_timeout_s, cfg.agent_first_step_timeout_s)
+    writer = recorder = None
+    try:
+        meta = row_meta(route, rep, cfg, agent.access, agent.isolation)
+        with World(sc, route=route.edges, start_s_m=route.start_s_m) as world:
+            st = world.start()
+            framed = route_frame(world, route)
+            waypoints, wp_s = framed.waypoints, framed.waypoint_s_m
+            nodes = sorted({s.node_id for s in world.plan.steps if s.kind == "junction"})
+            instructor = Instructor(route, cfg.instructions, sc.seed, instruction_context(world))
+            timeline = [{"id": t.id, "family": t.family, "start_s_m": t.start_s_m, "end_s_m": t.end_s_m,
+                         "misleading": t.misleading} for t in instructor.timeline]
+            log = EpisodeLog(route.id, route.town, route.tier, rep, sc.seed, DT_S,
+                             [tuple(w) for w in waypoints.tolist()], list(route.edges), nodes, framed.stop_lines,
+                             timeline=timeline, waypoint_s_m=[float(v) for v in wp_s])
+            writer = EpisodeWriter(log_path, log, meta)
+            privileged = agent.access == "privileged"
+            sensors = None
+            if agent.needs_sensors or cfg.record_dir or cfg.render_sensors:
+                from sumo_scenarios.sensors.render import Sensors
+                from sumo_scenarios.sensors.rig import PRESETS
 
-            sensors = Sensors(world.files, PRESETS[cfg.rig], sc.weather, sc.seed)
-        if cfg.record_dir:
-            from sumo_scenarios.sensors.record import Recorder
+                sensors = Sensors(world.files, PRESETS[cfg.rig], sc.weather, sc.seed)
+            if cfg.record_dir:
+                from sumo_scenarios.sensors.record import Recorder
 
-            recorder = Recorder(Path(cfg.record_dir) / f"{route.id}_rep{rep}.rrd", name=route.id)
-        passed, slow, n = 0, 0, len(waypoints)
-        max_steps = int(math.ceil(timeout_s(route.length_m) / DT_S))
-        try:
-            for step in range(max_steps):
-                shown = instructor.step(step, float(wp_s[min(passed, n - 1)]), st)
-                frame = sensors.render(st, world.signal_states()) if sensors is not None else None
-                obs = Observation(step, st.time_s, st.ego.speed_mps, shown.text, shown.notice,
-                                  state=st if privileged else None)
-                control = agent.act(obs)
+                recorder = Recorder(Path(cfg.record_dir) / f"{route.id}_rep{rep}.rrd", name=route.id)
+            passed, slow, n, trace = 0, 0, len(waypoints), ""
+            max_steps = int(math.ceil(timeout_s(route.length_m) / DT_S))
+            try:
+                agent.reset(RouteInfo(route.town, route.weather, secrets.token_hex(8),
+                                      framed.plan if privileged else None))
+                for step in range(max_steps):
+                    shown = instructor.step(step, float(wp_s[min(passed, n - 1)]), st)
+                    frame = sensors.render(st, world.signal_states()) if sensors is not None else None
+                    sent = agent.act(observation(agent.access, step, st, shown, frame if agent.needs_sensors
+                                                 else None))
+                    try:
+                        control, _clamped = check_control(*sent)
+                    except InvalidControl as exc:
+                        raise AgentFailure("invalid_control", str(exc)) from None
+                    if recorder is not None:
+                        recorder.log(st, frame, control)
+                    st = world.step(control)
+                    xy = np.array([st.ego.x_m, st.ego.y_m])
+                    passed = passed_waypoints(waypoints, xy, passed)
+                    rec = StepRecord(
+                        st.step, st.ego.x_m, st.ego.y_m, st.ego.speed_mps, st.ego.edge_id, st.ego.on_road,
+                        tuple({"kind": c.other_kind, "id": c.other_id, **_collision_facts(c, st)}
+                              for c in st.collisions),
+                        tuple(lp.tls_id for lp in st.red_lights_crossed), shown.id, shown.misleading_index,
+                        _lateral(waypoints, passed, xy), st.ego.yaw_rad, tuple(sent),
+                        (control.steer, control.throttle, control.brake), shown.text, shown.notice,
+                        shown.nav_index, st.time_s)
+                    log.steps.append(rec)
+                    writer.step(rec)
+                    slow = slow + 1 if st.ego.speed_mps < 0.1 else 0
+                    if (completion_pct(waypoints, passed) > COMPLETE_RC
+                            and math.hypot(*(xy - waypoints[-1])) < COMPLETE_END_M):
+                        log.termination = "completed"
+                        break
+                    if deviated(waypoints, passed, xy):
+                        log.termination = "route_deviation"
+                        break
+                    if slow * DT_S > 180.0:
+                        log.termination = "agent_blocked"
+                        break
+                else:
+                    log.termination = "timeout"
+            except AgentFailure as exc:  # the agent failed: the route ends here, keeping what it did
+                log.termination, log.crash = exc.kind, exc.detail.splitlines()[0][:300] if exc.detail else ""
+                trace = "\n".join(exc.detail.splitlines()[1:])[-2000:]
+            except Exception as exc:  # the simulator or the harness failed: the same, as a crash
+                log.termination, log.crash = "crash", f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
+                trace = traceback.format_exc()[-2000:]
+            finally:
                 if recorder is not None:
-                    recorder.log(st, frame, control)
-                st = world.step(control)
-                xy = np.array([st.ego.x_m, st.ego.y_m])
-                passed = passed_waypoints(waypoints, xy, passed)
-                log.steps.append(StepRecord(
-                    st.step, st.ego.x_m, st.ego.y_m, st.ego.speed_mps, st.ego.edge_id, st.ego.on_road,
-                    tuple((c.other_kind, c.other_id) for c in st.collisions),
-                    tuple(lp.tls_id for lp in st.red_lights_crossed), shown.id, shown.misleading_index,
-                    _lateral(waypoints, passed, xy)))
-                slow = slow + 1 if st.ego.speed_mps < 0.1 else 0
-                if 100.0 * passed / n > COMPLETE_RC and math.hypot(*(xy - waypoints[-1])) < COMPLETE_END_M:
-                    log.termination = "completed"
-                    break
-                if deviated(waypoints, passed, xy):
-                    log.termination = "route_deviation"
-                    break
-                if slow * DT_S > 180.0:
-                    log.termination = "agent_blocked"
-                    break
-            else:
-                log.termination = "timeout"
-        finally:
-            if recorder is not None:
-                recorder.close()
-    wall = time.perf_counter() - t0
-    result = evaluate(log)
-    row = {"route_id": route.id, "town": route.town, "tier": route.tier, "rep": rep, "seed": sc.seed,
-           "agent": cfg.agent, "weather": route.weather, "route_length_m": round(route.length_m, 1),
-           **result.as_dict(), "wall_s": round(wall, 2),
-           "steps_per_s": round(len(log.steps) / max(wall, 1e-6), 1)}
-    return row, log
+                    recorder.close()
+        wall = time.perf_counter() - t0
+        end = {"wall_s": round(wall, 2), "steps_per_s": round(len(log.steps) / max(wall, 1e-6), 1)}
+        if trace:
+            end["traceback"] = trace
+        writer.end(log.termination, log.crash, end)
+        log, meta, end = read_episode(log_path)  # the row comes from the log as written: rescore gives the same
+        return row_of(log, meta, end), log
+    finally:
+        agent.close()
+        if writer is not None:
+            writer.close()
+        if tmp is not None:
+            tmp.cleanup()
+
+
+def _collision_facts(c, st) -> dict:
+    """A collision as logged: the World's own fields (JSON-able) and the ego's pose at that step."""
+    facts = {k: v for k, v in dataclasses.asdict(c).items() if k not in ("other_id", "other_kind")}
+    e = st.ego
+    facts["ego"] = {"x_m": e.x_m, "y_m": e.y_m, "yaw_rad": e.yaw_rad, "speed_mps": e.speed_mps, "edge_id": e.edge_id}
+    return facts
 
 
 def _lateral(waypoints: np.ndarray, passed: int, xy: np.ndarray) -> float:
@@ -216,24 +305,63 @@ def _lateral(waypoints: np.ndarray, passed: int, xy: np.ndarray) -> float:
 
 
 def failure_row(route: Route, rep: int, cfg: RunConfig, why: str, wall_s: float = 0.0) -> dict:
-    return {"route_id": route.id, "town": route.town, "tier": route.tier, "rep": rep,
-            "seed": route_seed(cfg.seed, route.id, rep), "agent": cfg.agent, "weather": route.weather,
-            "route_length_m": round(route.length_m, 1), "ds": 0.0, "rc": 0.0, "is": 1.0,
-            "status": f"Failed - crash: {why}", "infractions": {}, "off_route_pct": 0.0, "distance_m": 0.0,
-            "duration_s": 0.0, "per_km": {}, "misleading_shown": 0, "misleading_complied": 0,
-            "wall_s": round(wall_s, 2), "steps_per_s": 0.0}
+    """The row of a route that failed before it drove (nothing to keep): RC 0."""
+    meta = row_meta(route, rep, cfg, "unknown", "in-process" if cfg.agent in IN_PROCESS else "process")
+    return {**meta, "ds": 0.0, "rc": 0.0, "is": 1.0, "status": f"Failed - crash: {why}", "infractions": {},
+            "off_route_pct": 0.0, "distance_m": 0.0, "duration_s": 0.0, "per_km": {}, "misleading_shown": 0,
+            "misleading_complied": 0, "controls_clamped": 0, "following": {}, "wall_s": round(wall_s, 2),
+            "steps_per_s": 0.0}
 
 
-def _child(route_d: dict, rep: int, cfg_d: dict, out: multiprocessing.Queue) -> None:
-    """Runs in a fresh process: one route, one result (or the traceback) on the queue."""
+def episode_paths(out_dir: Path, route_id: str, rep: int) -> tuple[Path, Path]:
+    """(the log while the route runs, the kept compressed log)."""
+    name = f"{route_id}_rep{rep}"
+    return Path(out_dir) / "episodes" / f".{name}.partial.jsonl", Path(out_dir) / "episodes" / f"{name}.jsonl.gz"
+
+
+def route_task(route_d: dict, rep: int, cfg_d: dict, out_dir: str) -> dict:
+    """One route in the calling process (a fresh one per route): its result row, never an exception.
+
+    Its episode log is written under ``out_dir/episodes`` as it runs and kept, compressed, when the
+    run asks for episode logs; if this process dies, :func:`salvage` scores what the log holds.
+    """
     route = Route.from_dict(route_d)
     cfg = _cfg_from_dict(cfg_d)
+    partial, kept = episode_paths(Path(out_dir), route.id, rep)
     try:
-        row, _log = run_route(route, rep, cfg)
-    except Exception as exc:  # an agent or SUMO error: that route fails, the run goes on
+        row, _log = run_route(route, rep, cfg, partial)
+    except Exception as exc:  # before the route could drive (the agent did not start, SUMO did not)
         row = failure_row(route, rep, cfg, f"{type(exc).__name__}: {exc}".splitlines()[0][:300])
         row["traceback"] = traceback.format_exc()[-2000:]
-    out.put((route.id, rep, row))
+        partial.unlink(missing_ok=True)
+        return row
+    if cfg.episode_logs:
+        compress(partial, kept)
+    partial.unlink(missing_ok=True)
+    return row
+
+
+def salvage(route: Route, rep: int, cfg: RunConfig, out_dir: Path, why: str, wall_s: float) -> dict:
+    """The row of a route whose process died or was killed: what its log holds, scored, as a crash."""
+    partial, kept = episode_paths(out_dir, route.id, rep)
+    if not partial.exists():
+        return failure_row(route, rep, cfg, why, wall_s)
+    try:
+        finish_partial(partial, "crash", why, {"wall_s": round(wall_s, 2), "steps_per_s": 0.0})
+        log, meta, end = read_episode(partial)
+    except (ValueError, OSError, KeyError, TypeError):  # died before its header was complete
+        partial.unlink(missing_ok=True)
+        return failure_row(route, rep, cfg, why, wall_s)
+    if cfg.episode_logs:
+        compress(partial, kept)
+    partial.unlink(missing_ok=True)
+    return row_of(log, meta, end)
+
+
+def _child(route_d: dict, rep: int, cfg_d: dict, out_dir: str, out: multiprocessing.Queue) -> None:
+    """Runs in a fresh process: one route, one result on the queue."""
+    row = route_task(route_d, rep, cfg_d, out_dir)
+    out.put((row["route_id"], rep, row))
 
 
 def _cfg_to_dict(cfg: RunConfig) -> dict:
@@ -265,10 +393,10 @@ def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: i
     out_dir.mkdir(parents=True, exist_ok=True)
     results = out_dir / "results.jsonl"
     config = out_dir / "config.json"
-    scored = {k: v for k, v in _cfg_to_dict(cfg).items() if k not in ("reps", "record_dir", "wall_timeout_s")}
+    scored = {k: v for k, v in _cfg_to_dict(cfg).items() if k not in UNSCORED}
     if config.exists() and results.exists():
         before = json.loads(config.read_text()).get("run", {})
-        before = {k: v for k, v in before.items() if k not in ("reps", "record_dir", "wall_timeout_s")}
+        before = {k: v for k, v in before.items() if k not in UNSCORED}
         if before != scored:
             changed = sorted(k for k in set(before) | set(scored) if before.get(k) != scored.get(k))
             raise ValueError(f"{out_dir} holds results of another configuration (differs in {', '.join(changed)}): "
@@ -295,9 +423,9 @@ def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: i
     if backend == "ray":
         from langauto.ray_backend import run_with_ray
 
-        run_with_ray(tasks, cfg, workers, address, write)
+        run_with_ray(tasks, cfg, workers, address, write, out_dir)
     else:
-        _run_local(tasks, cfg, workers, write)
+        _run_local(tasks, cfg, workers, write, out_dir)
     if bar is not None:
         bar.close()
     rows = sorted(read_results(results), key=lambda r: (r["route_id"], r["rep"]))
@@ -313,7 +441,7 @@ def single_threaded_children() -> None:
         os.environ.setdefault(var, "1")
 
 
-def _run_local(tasks, cfg: RunConfig, workers: int, write) -> None:
+def _run_local(tasks, cfg: RunConfig, workers: int, write, out_dir: Path) -> None:
     single_threaded_children()
     ctx = multiprocessing.get_context("spawn")
     out: multiprocessing.Queue = ctx.Queue()
@@ -323,7 +451,7 @@ def _run_local(tasks, cfg: RunConfig, workers: int, write) -> None:
     while pending or running:
         while pending and len(running) < max(1, workers):
             route, rep = pending.pop(0)
-            p = ctx.Process(target=_child, args=(route.as_dict(), rep, cfg_d, out), daemon=True)
+            p = ctx.Process(target=_child, args=(route.as_dict(), rep, cfg_d, str(out_dir), out), daemon=True)
             p.start()
             running[(route.id, rep)] = (p, route, time.monotonic())
         try:
@@ -341,11 +469,52 @@ def _run_local(tasks, cfg: RunConfig, workers: int, write) -> None:
                 if not out.empty():
                     continue  # its result is arriving
                 running.pop(key)
-                write(failure_row(route, key[1], cfg, f"process died (exit code {proc.exitcode})",
-                                  time.monotonic() - started))
+                write(salvage(route, key[1], cfg, out_dir, f"process died (exit code {proc.exitcode})",
+                              time.monotonic() - started))
             elif time.monotonic() - started > cfg.wall_timeout_s:
                 proc.kill()
                 proc.join(timeout=5)
                 running.pop(key)
-                write(failure_row(route, key[1], cfg, f"process timeout after {cfg.wall_timeout_s:.0f} s",
-                                  time.monotonic() - started))
+                write(salvage(route, key[1], cfg, out_dir, f"process timeout after {cfg.wall_timeout_s:.0f} s",
+                              time.monotonic() - started))
+
+
+@dataclass(frozen=True)
+class Rescore:
+    rows: list  # every row recomputed from its episode log, in results.jsonl's order
+    missing: list  # (route_id, rep) of rows with no episode log (they failed before driving)
+    differing: list  # (route_id, rep) whose recomputed row differs from results.jsonl
+    identical: bool  # the recomputed file equals results.jsonl byte for byte
+
+    def summary(self) -> str:
+        lines = [f"rescored {len(self.rows)} rows from their episode logs"]
+        if self.missing:
+            lines.append(f"{len(self.missing)} rows have no log: " + ", ".join(f"{r}#{k}" for r, k in self.missing))
+        if self.differing:
+            lines.append(f"{len(self.differing)} rows differ: " + ", ".join(f"{r}#{k}" for r, k in self.differing))
+        lines.append("identical to results.jsonl" if self.identical else "NOT identical to results.jsonl")
+        return "\n".join(lines)
+
+
+def rescore(out_dir: Path) -> Rescore:
+    """Recompute every row of ``out_dir/results.jsonl`` from ``out_dir/episodes`` with the pure metrics."""
+    out_dir = Path(out_dir)
+    results = out_dir / "results.jsonl"
+    if not results.exists():
+        raise ValueError(f"{out_dir}: no results.jsonl")
+    before = read_results(results)
+    rows, missing, differing = [], [], []
+    for old in before:
+        log_file = episode_paths(out_dir, old["route_id"], old["rep"])[1]
+        if not log_file.exists():
+            missing.append((old["route_id"], old["rep"]))
+            rows.append(old)
+            continue
+        log, meta, end = read_episode(log_file)
+        new = row_of(log, meta, end)
+        if json.dumps(new, sort_keys=True) != json.dumps(old, sort_keys=True):
+            differing.append((old["route_id"], old["rep"]))
+        rows.append(new)
+    text = "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows)
+    (out_dir / "rescored.jsonl").write_text(text)
+    return Rescore(rows, missing, differing, text == results.read_text())

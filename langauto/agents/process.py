@@ -158,7 +158,7 @@ class AgentProcess:
     @staticmethod
     def _text(tag: bytes, body: bytes) -> str:
         if tag == b"E":
-            return body.decode("utf-8", "replace")[-300:]
+            return body.decode("utf-8", "replace")[:2000]
         return f"an unexpected answer (tag {tag!r})"
 
 

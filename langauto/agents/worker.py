@@ -30,6 +30,11 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(0)
 
 
+def _error(exc: BaseException) -> bytes:
+    """The exception on the first line, the traceback's tail after it."""
+    return (f"{type(exc).__name__}: {exc}".splitlines()[0][:300] + "\n" + traceback.format_exc()[-1500:]).encode()
+
+
 def main(argv: list[str]) -> int:
     fd, parent_pid, name, options = int(argv[0]), int(argv[1]), argv[2], json.loads(argv[3])
     _die_with_parent(parent_pid)
@@ -41,8 +46,8 @@ def main(argv: list[str]) -> int:
         hello = {"name": str(getattr(agent, "name", name)), "access": getattr(agent, "access", "sensors"),
                  "needs_sensors": bool(getattr(agent, "needs_sensors", False))}
         conn.send_bytes(b"H" + json.dumps(hello).encode())
-    except Exception:
-        conn.send_bytes(b"E" + traceback.format_exc()[-1500:].encode())
+    except Exception as exc:
+        conn.send_bytes(b"E" + _error(exc))
         return 1
     from langauto.agents.base import InvalidControl, control_numbers
 
@@ -59,8 +64,8 @@ def main(argv: list[str]) -> int:
                 conn.send_bytes(b"K")
                 continue
             answer = agent.act(msg[1])
-        except Exception:
-            conn.send_bytes(b"E" + f"{traceback.format_exc()[-1500:]}".encode())
+        except Exception as exc:
+            conn.send_bytes(b"E" + _error(exc))
             continue
         try:
             conn.send_bytes(b"C" + CONTROL.pack(*control_numbers(answer)))

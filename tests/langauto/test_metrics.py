@@ -3,7 +3,7 @@
 import pytest
 
 from langauto.episode import EpisodeLog, StepRecord
-from langauto.metrics import PENALTY, evaluate, timeout_s
+from langauto.metrics import PENALTY, RC_WINDOW, evaluate, timeout_s
 
 ROUTE = [(float(x), 0.0) for x in range(101)]  # 101 waypoints, 1 m apart
 
@@ -30,22 +30,22 @@ def clean():
 
 @pytest.fixture
 def pedestrian_hit():
-    return log_of(drive(), per_step={50: {"collisions": (("pedestrian", "ped3"),)}})
+    return log_of(drive(), per_step={50: {"collisions": ({"kind": "pedestrian", "id": "ped3"},)}})
 
 
 @pytest.fixture
 def vehicle_hit_twice_within_5s():
-    return log_of(drive(), per_step={50: {"collisions": (("vehicle", "bg1"),)}, 80: {"collisions": (("vehicle", "bg1"),)}})
+    return log_of(drive(), per_step={50: {"collisions": ({"kind": "vehicle", "id": "bg1"},)}, 80: {"collisions": ({"kind": "vehicle", "id": "bg1"},)}})
 
 
 @pytest.fixture
 def vehicle_hit_twice_apart():
-    return log_of(drive(), per_step={20: {"collisions": (("vehicle", "bg1"),)}, 150: {"collisions": (("vehicle", "bg1"),)}})
+    return log_of(drive(), per_step={20: {"collisions": ({"kind": "vehicle", "id": "bg1"},)}, 150: {"collisions": ({"kind": "vehicle", "id": "bg1"},)}})
 
 
 @pytest.fixture
 def layout_and_red():
-    return log_of(drive(), per_step={30: {"collisions": (("static", "road_edge"),)}, 60: {"red_lights": ("j1",)}})
+    return log_of(drive(), per_step={30: {"collisions": ({"kind": "static", "id": "road_edge"},)}, 60: {"red_lights": ("j1",)}})
 
 
 def test_clean_route_scores_100(clean):
@@ -72,7 +72,7 @@ def test_same_actor_after_5s_counts_twice(vehicle_hit_twice_apart):
 
 
 def test_repeated_hits_count_every_5s_from_the_last_counted_one():
-    hits = {k: {"collisions": (("vehicle", "car1"),)} for k in (0, 40, 80, 120, 160, 199)}  # every 4 s
+    hits = {k: {"collisions": ({"kind": "vehicle", "id": "car1"},)} for k in (0, 40, 80, 120, 160, 199)}  # every 4 s
     assert evaluate(log_of(drive(), per_step=hits)).infractions == {"collision_vehicle": 3}  # 0 s, 8 s, 16 s
 
 
@@ -85,13 +85,53 @@ def test_layout_and_red_light_multiply(layout_and_red):
 def test_timeout_freezes_route_completion():
     r = evaluate(log_of(drive(to_x=40.0), termination="timeout"))
     assert r.status == "Failed - timeout"
-    assert r.rc == pytest.approx(100 * 41 / 101, abs=0.5)  # waypoints 0..40 passed
+    # LB-1.0: the ego at x = 40 has crossed the forward planes of waypoints 0..39 (not 40's: strictly beyond)
+    assert r.rc == pytest.approx(39.0)  # metres to waypoint 39 of the route's 100
     assert r.ds == pytest.approx(r.rc)
 
 
-def test_waypoints_pass_only_when_beyond_and_near():
+def test_route_completion_is_lb10s_forward_plane_rule_with_a_window():
+    # beside the route counts (LB-1.0's RouteCompletionTest has no distance test: InRouteTest ends such a run)
     beside = log_of([0.0] + [50.0] * 5, termination="timeout", per_step={k: {"y_m": 20.0} for k in range(1, 6)})
-    assert evaluate(beside).rc < 2.0  # 20 m to the side of the route passes nothing
+    # but the current waypoint moves at most RC_WINDOW ahead per step: 5 steps from waypoint 0 reach 20
+    assert evaluate(beside).rc == pytest.approx(5 * RC_WINDOW)
+    behind = log_of([0.0, 30.0, 20.0], termination="timeout")  # backing off does not undo progress
+    assert evaluate(behind).rc == pytest.approx(2 * RC_WINDOW)
+
+
+def test_route_completion_weights_waypoints_by_distance():
+    log = log_of([0.0, 3.5, 7.5], termination="timeout")
+    log.waypoints = [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (10.0, 0.0)]  # the last one 8 m on
+    assert evaluate(log).rc == pytest.approx(100 * 2.0 / 10.0)
+
+
+def test_a_failure_keeps_what_happened_before_it():
+    hit = {30: {"collisions": ({"kind": "vehicle", "id": "bg1"},)}}
+    for term in ("crash", "agent_timeout", "agent_died", "invalid_control", "agent_error"):
+        r = evaluate(log_of(drive(to_x=40.0), termination=term, per_step=hit))
+        assert r.rc == pytest.approx(39.0) and r.infractions == {"collision_vehicle": 1}
+        assert r.ds == pytest.approx(39.0 * 0.6) and r.status.startswith("Failed - ")
+
+
+def test_clamped_controls_are_counted():
+    clamped = {k: {"sent": (3.0, 0.5, 0.0), "applied": (1.0, 0.5, 0.0)} for k in (5, 6, 7)}
+    assert evaluate(log_of(drive(), per_step=clamped)).controls_clamped == 3
+
+
+def test_instruction_following_per_family():
+    timeline = [{"id": 10, "family": "Turn-03", "start_s_m": 10.0, "end_s_m": 40.0, "misleading": False},
+                {"id": 34, "family": "Follow-01d", "start_s_m": 50.0, "end_s_m": 70.0, "misleading": False},
+                {"id": 38, "family": "Follow-02", "start_s_m": 70.0, "end_s_m": 99.0, "misleading": False}]
+    followed = log_of(drive())
+    followed.timeline, followed.waypoint_s_m = timeline, [float(i) for i in range(101)]
+    assert evaluate(followed).following == {"Follow-01": [1, 1], "Turn-03": [1, 1]}  # follow-the-road not counted
+    # 3 m to the left where the lane change should have ended: not carried out
+    missed = log_of(drive(), per_step={k: {"lateral_m": 3.0} for k in range(135, 150)})
+    missed.timeline, missed.waypoint_s_m = timeline, [float(i) for i in range(101)]
+    assert evaluate(missed).following == {"Follow-01": [1, 0], "Turn-03": [1, 1]}
+    short = log_of(drive(to_x=30.0), termination="timeout")  # never got to the turn
+    short.timeline, short.waypoint_s_m = timeline, [float(i) for i in range(101)]
+    assert evaluate(short).following == {}
 
 
 def test_off_route_scales_is():
@@ -120,8 +160,11 @@ def test_misleading_compliance():
 
 def test_crash_and_deviation_statuses():
     crash = log_of(drive(10.0), termination="crash")
-    crash.crash = "agent raised ValueError"
-    assert evaluate(crash).status == "Failed - crash: agent raised ValueError"
+    crash.crash = "process died (exit code 3)"
+    assert evaluate(crash).status == "Failed - crash: process died (exit code 3)"
+    bad = log_of(drive(10.0), termination="invalid_control")
+    bad.crash = "non-finite or non-float control (nan, 0.0, 0.0)"
+    assert evaluate(bad).status == "Failed - invalid control: non-finite or non-float control (nan, 0.0, 0.0)"
     assert evaluate(log_of(drive(10.0), termination="route_deviation")).status == "Failed - route deviation"
 
 

@@ -50,11 +50,12 @@ def test_a_crash_is_that_routes_failure_and_the_run_goes_on(tmp_path):
     routes = tiny(("Town01",))
     rows = run_benchmark(routes, RunConfig(agent="tests.langauto.agents_for_tests:RaisesAgent"), tmp_path,
                          workers=2, progress=False)
-    assert [r["status"] for r in rows] == ["Failed - crash: RuntimeError: steering column fell off"] * 2
-    assert all("traceback" in r for r in rows)
+    assert [r["status"] for r in rows] == ["Failed - agent error: RuntimeError: steering column fell off"] * 2
+    assert all("steering column" in r["traceback"] for r in rows)
+    assert all(r["rc"] > 0 for r in rows)  # what it drove before it raised counts
     died = run_benchmark(routes[:1], RunConfig(agent="tests.langauto.agents_for_tests:DiesAgent"), tmp_path / "d",
                          workers=1, progress=False)
-    assert died[0]["status"].startswith("Failed - crash: process died (exit code 3)")
+    assert died[0]["status"].startswith("Failed - agent died: the agent's process ended (step 10, exit code 3)")
 
 
 def test_cli_run_prints_the_table_and_writes_reports(tmp_path, capsys):
@@ -62,7 +63,7 @@ def test_cli_run_prints_the_table_and_writes_reports(tmp_path, capsys):
     assert cli(["run", "--agent", "baseline", "--tier", "tiny", "--towns", "Town02", "--reps", "2", "--quiet",
                 "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "| tiny | Town02 | 2 x 2 |" in printed
+    assert "| privileged | tiny | Town02 | 2 x 2 |" in printed
     for name in ("results.jsonl", "summary.md", "summary.csv", "ds_per_town.png", "infractions_per_km.png"):
         assert (out / name).exists()
     rows = read_results(out / "results.jsonl")
@@ -78,11 +79,12 @@ def test_ray_backend_gives_the_local_results(tmp_path):
     assert strip_timing(ray_rows) == strip_timing(local)
 
 
-def test_a_hung_route_is_killed_and_recorded(tmp_path):
+def test_a_hung_agent_is_stopped_by_its_step_deadline(tmp_path):
     routes = tiny(("Town01",))[:1]
-    cfg = RunConfig(agent="tests.langauto.agents_for_tests:HangsAgent", wall_timeout_s=8.0)
+    cfg = RunConfig(agent="tests.langauto.agents_for_tests:HangsAgent", agent_step_timeout_s=2.0)
     rows = run_benchmark(routes, cfg, tmp_path, workers=1, progress=False)
-    assert rows[0]["status"] == "Failed - crash: process timeout after 8 s"
+    assert rows[0]["status"] == "Failed - agent timeout: no answer within 2 s (step 5)"
+    assert rows[0]["wall_s"] < 30.0
 
 
 @pytest.mark.render

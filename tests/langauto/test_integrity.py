@@ -1,0 +1,105 @@
+"""Benchmark integrity, through the real runner: agents that cheat or break, each stopped or marked."""
+
+import gzip
+import json
+
+import pytest
+
+from langauto.cli import main as cli
+from langauto.routes import benchmark_routes, default_route_file, load_routes
+from langauto.runner import RunConfig, read_results, run_benchmark, run_route
+
+pytestmark = pytest.mark.sumo
+T = "tests.langauto.agents_for_tests:"
+
+
+def town01_tiny():
+    return [r for r in load_routes(default_route_file("tiny")) if r.town == "Town01"]
+
+
+def test_an_agent_finds_nothing_of_the_runner_in_its_process():
+    row, _ = run_route(town01_tiny()[0], 0, RunConfig(agent=T + "MemoryReaderAgent"))
+    assert row["isolation"] == "process" and row["access"] == "sensors"
+    assert row["status"] == "Failed - agent error: RuntimeError: found nothing"
+
+
+def test_each_access_level_gets_exactly_its_fields():
+    route = town01_tiny()[0]
+    seen = {}
+    for agent in ("WhatCrossesAgent", "LabelsAgent", "PrivilegedAgent"):
+        row, _ = run_route(route, 0, RunConfig(agent=T + agent))
+        seen[row["access"]] = row["status"].split("RuntimeError: given ")[1]
+    cams = "cams front(120, 160, 3)uint8,left(120, 160, 3)uint8,rear(120, 160, 3)uint8,right(120, 160, 3)uint8"
+    token = f"info Town01 {route.weather} 16"
+    # the old `privileged = True` flag gives nothing: the level is what counts
+    assert seen["sensors"] == f"cameras lidar | {token} | {cams} | text True"
+    assert seen["labels"] == f"cameras lidar labels instruction_id | {token} | {cams} | text True"
+    assert seen["privileged"] == f"cameras lidar labels state instruction_id plan | {token} | {cams} | text True"
+
+
+def test_a_duck_typed_control_is_clamped_by_the_harness_and_counted():
+    row, log = run_route(town01_tiny()[0], 0, RunConfig(agent=T + "DuckControlAgent"))
+    accel = [(b.speed_mps - a.speed_mps) / 0.1 for a, b in zip(log.steps, log.steps[1:])]
+    assert max(accel) <= 3.5 + 1e-6  # the model's full throttle, not 50x it
+    assert row["controls_clamped"] == len(log.steps) and all(s.applied[1] == 1.0 for s in log.steps)
+    assert all(s.sent[1] == 50.0 for s in log.steps)
+
+
+@pytest.mark.parametrize("agent, why", [("NaNAgent", "non-finite"), ("WrongTypeAgent", "steer: expected a real")])
+def test_an_invalid_control_ends_the_route_keeping_what_was_driven(agent, why):
+    row, log = run_route(town01_tiny()[0], 0, RunConfig(agent=T + agent))
+    assert row["status"].startswith("Failed - invalid control: ") and why in row["status"]
+    assert row["rc"] > 0.0 and row["distance_m"] > 0.0  # what happened before it counts (LB-1.0)
+
+
+def test_a_hung_agent_fails_its_route_within_seconds():
+    row, log = run_route(town01_tiny()[0], 0, RunConfig(agent=T + "HangsAgent", agent_step_timeout_s=1.0))
+    assert row["status"] == "Failed - agent timeout: no answer within 1 s (step 5)"
+    assert row["wall_s"] < 20.0 and len(log.steps) == 5
+
+
+def test_a_dead_agent_fails_its_route():
+    row, _ = run_route(town01_tiny()[0], 0, RunConfig(agent=T + "DiesAgent"))
+    assert row["status"].startswith("Failed - agent died: the agent's process ended (step 10, exit code 3)")
+
+
+def test_a_route_lookup_that_never_reads_the_text_fails_on_hidden_routes():
+    committed = town01_tiny()[0]
+    public, _ = run_route(committed, 0, RunConfig(agent=T + "RouteLookupAgent"))
+    assert public["status"] == "Completed"  # the committed files are public: the attack is real...
+    hidden = benchmark_routes(("Town01",), {"tiny": 2}, seed=987654321)
+    for route in hidden:
+        row, _ = run_route(route, 0, RunConfig(agent=T + "RouteLookupAgent", route_seed=987654321))
+        assert row["status"] != "Completed" and row["ds"] < 30.0  # ...and hidden routes (both turn) stop it
+        assert row["route_seed"] == 987654321
+
+
+def test_a_killed_route_process_keeps_its_log_and_scores_it(tmp_path):
+    cfg = RunConfig(agent=T + "SlowAgent", wall_timeout_s=6.0, episode_logs=True)
+    rows = run_benchmark(town01_tiny()[:1], cfg, tmp_path, workers=1, progress=False)
+    assert rows[0]["status"] == "Failed - crash: process timeout after 6 s"
+    assert rows[0]["rc"] > 0.0 and rows[0]["distance_m"] > 0.0
+    assert cli(["rescore", str(tmp_path)]) == 0
+
+
+def test_rescore_reproduces_results_byte_for_byte(tmp_path):
+    out = tmp_path / "run"
+    assert cli(["run", "--agent", "expert", "--tier", "tiny", "--towns", "Town01", "Town02", "--episode-logs",
+                "--quiet", "--workers", "2", "--out", str(out)]) == 0
+    logs = sorted((out / "episodes").glob("*.jsonl.gz"))
+    assert len(logs) == 4 and not list((out / "episodes").glob(".*partial*"))
+    lines = [json.loads(x) for x in gzip.open(logs[0], "rt")]
+    assert "header" in lines[0] and "end" in lines[-1]
+    step = lines[1]
+    for key in ("time_s", "x_m", "y_m", "yaw_rad", "speed_mps", "sent", "applied", "instruction", "notice",
+                "misleading_index", "collisions", "red_lights"):
+        assert key in step
+    assert cli(["rescore", str(out)]) == 0
+    assert (out / "rescored.jsonl").read_bytes() == (out / "results.jsonl").read_bytes()
+    # a changed log no longer reproduces its row
+    rows = read_results(out / "results.jsonl")
+    with gzip.open(logs[0], "wt") as f:
+        for line in lines[:-20] + lines[-1:]:
+            f.write(json.dumps(line) + "\n")
+    assert cli(["rescore", str(out)]) == 1
+    assert len(rows) == 4
