@@ -51,9 +51,41 @@ class TrafficLight:
 
 @dataclass(frozen=True)
 class Collision:
+    """A contact that began this step, with what a log needs to classify it (langauto.collisions).
+
+    Every field is a plain str/float/bool, so ``dataclasses.asdict`` is JSON-able. The other's pose is
+    world frame, box centre, at the step of contact; for ``road_edge`` it is the ego's corner outside
+    the network, for a ``building`` the centre of the overlap (speed 0, yaw 0, size 0).
+
+    Junction priority: each one's link into the junction (the SUMO connection it is on, or about to
+    take) has a state character; uppercase means it has right of way (SUMO's ``hasPrio``): ``G``
+    green major, ``M`` priority road, ``O`` signal off; yellow (``y``/``Y``) counts too (it entered
+    legally). ``g`` permissive green, ``m`` minor road, ``s`` stop, ``w`` all-way stop, ``=`` equal,
+    ``Z`` zipper, ``o`` blinking yield: they must yield to the first group. ``r``/``u`` (red,
+    red-yellow) come last. ``priority`` compares these ranks: ``"ego"``, ``"other"``, ``"equal"``, or
+    ``""`` when the contact is outside a junction, the other is not a vehicle, or a link is unknown.
+    The ego's link is the one it entered the junction by (state then); the other's is read at the
+    step of contact.
+    """
+
     other_id: str
     other_kind: str  # vehicle | cyclist | pedestrian | static
     source: str  # sumo | box | road_edge | building
+    x_m: float = 0.0  # the other's box centre, world frame
+    y_m: float = 0.0
+    yaw_rad: float = 0.0
+    speed_mps: float = 0.0
+    length_m: float = 0.0  # the other's box
+    width_m: float = 0.0
+    other_edge_id: str = ""  # SUMO edge / lane of a vehicle or cyclist (':...' inside a junction)
+    other_lane_id: str = ""
+    other_parked: bool = False  # a vehicle stopped for good (parking, or a scripted broken-down car)
+    ego_lane_id: str = ""  # SUMO's lane of the ego at the contact
+    in_junction: bool = False  # the ego or the other is on a junction's internal lane (box, crossing, walking area)
+    junction_id: str = ""
+    ego_link_state: str = ""  # state character of each one's link into the junction ('' if none)
+    other_link_state: str = ""
+    priority: str = ""  # ego | other | equal | '' (see above)
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,10 @@ _EGO_VARS = [VAR[k] for k in ("pos", "road", "lane", "lane_pos", "route_index", 
 _OPEN: list["World"] = []
 NETWORK_SLACK_M = 0.3  # on top of the 0.3 m every lane and junction outline already gets
 _DRIVABLE_CACHE: dict[str, tuple[Bitmap, Bitmap]] = {}
+_LINK_CACHE: dict[str, dict[str, tuple[str, int]]] = {}
+# rank of a link state for right of way (see state.Collision): 2 may go first, 1 must yield, 0 must stop
+_LINK_RANK = {**{c: 2 for c in "GMOyY"}, **{c: 1 for c in "gmsw=Zo"}, **{c: 0 for c in "ru"}}
+PARKED_PREFIXES = ("blocker",)  # scripted vehicles that stand in a lane for the whole run (events.py)
 
 
 class WorldError(RuntimeError):
@@ -132,6 +136,8 @@ class World:
         self._drivable, self._network = self._drivable_area()
         self._buildings, self._building_ids = self._building_tree()
         self._contacts: set[str] = set()
+        self._links = self._internal_links()
+        self._ego_junction: tuple[str, str] | None = None  # (junction id, state of the link the ego entered by)
         self._next_tls: tuple | None = None
         self._pending: dict[str, Callable[[str], None]] = {}
         self._on_route, self._front, self._sub, self._z = True, (0.0, 0.0), {}, 0.0
@@ -189,6 +195,42 @@ class World:
             network = [p.buffer(NETWORK_SLACK_M) for p in drive + rest]
             _DRIVABLE_CACHE[key] = (Bitmap(flat(drive), resolution_m=0.2), Bitmap(flat(network), resolution_m=0.2))
         return _DRIVABLE_CACHE[key]
+
+    def _internal_links(self) -> dict[str, tuple[str, int]]:
+        """Each internal lane (junction box) -> (the incoming lane, index of its link) it belongs to."""
+        key = str(self.files.net)
+        if key not in _LINK_CACHE:
+            out: dict[str, tuple[str, int]] = {}
+            for ln in libsumo.lane.getIDList():
+                if ln.startswith(":"):
+                    continue
+                for k, link in enumerate(libsumo.lane.getLinks(ln)):
+                    via, seen = link[4], 0
+                    while via and via.startswith(":") and via not in out and seen < 8:
+                        out[via] = (ln, k)
+                        nxt = libsumo.lane.getLinks(via)
+                        via, seen = (nxt[0][4] or (nxt[0][0] if nxt[0][0].startswith(":") else "")) if nxt else "", seen + 1
+            _LINK_CACHE[key] = out
+        return _LINK_CACHE[key]
+
+    def _link_state(self, lane_id: str, vehicle_id: str) -> tuple[str, str]:
+        """(junction id, link state) of the link a vehicle on ``lane_id`` is on, or (on a normal lane)
+        is about to take; ('', '') if none."""
+        if lane_id.startswith(":"):
+            found = self._links.get(lane_id)
+            if found is None:
+                return "", ""
+            links = libsumo.lane.getLinks(found[0])
+            return _junction_of(lane_id), links[found[1]][5] if found[1] < len(links) else ""
+        try:
+            nxt = libsumo.vehicle.getNextLinks(vehicle_id)
+        except libsumo.TraCIException:
+            return "", ""
+        if not nxt:
+            return "", ""
+        via = nxt[0][4]
+        node = _junction_of(via) if via else libsumo.edge.getToJunction(libsumo.lane.getEdgeID(lane_id)) if lane_id else ""
+        return node, nxt[0][5]
 
     def _building_tree(self):
         if self.files.poly is None or not Path(self.files.poly).exists():
@@ -263,11 +305,19 @@ class World:
         on_road = self._drivable.contains(m.x_m, m.y_m)
         box_inside = self._network.contains_all(corners)
         actors = self._actors()
-        contacts: dict[str, Collision] = {}
+        sub = self._sub
+        ego_lane = f"{sub[VAR['road']]}_{sub[VAR['lane']]}" if sub[VAR["road"]] and sub[VAR["lane"]] >= 0 else ""
+        if ego_lane.startswith(":"):
+            node = _junction_of(ego_lane)
+            if self._ego_junction is None or self._ego_junction[0] != node:
+                self._ego_junction = (node, self._link_state(ego_lane, EGO_ID)[1])  # the state it entered on
+        else:
+            self._ego_junction = None
+        contacts: dict[str, tuple] = {}  # other id -> (kind, source, x, y) of the contact's other party
         for c in libsumo.simulation.getCollisions():
             if EGO_ID in (c.collider, c.victim):
                 other = c.victim if c.collider == EGO_ID else c.collider
-                contacts[other] = Collision(other, self._kind_of(other), "sumo")
+                contacts[other] = ("", "sumo", None)
         ego_box = None
         for a in actors:
             if a.id in contacts or math.hypot(a.x_m - m.x_m, a.y_m - m.y_m) > 8.0:
@@ -275,18 +325,20 @@ class World:
             if ego_box is None:
                 ego_box = np.array(corners)  # (4, 2)
             if boxes_overlap(ego_box, box_corners(a.x_m, a.y_m, a.yaw_rad, a.length_m, a.width_m)):
-                contacts[a.id] = Collision(a.id, a.kind, "box")
+                contacts[a.id] = (a.kind, "box", None)
         if not box_inside:
-            contacts["road_edge"] = Collision("road_edge", "static", "road_edge")
+            out = next((q for q in corners if not self._network.contains(*q)), corners[0])
+            contacts["road_edge"] = ("static", "road_edge", out)
         if self._buildings is not None and not box_inside:  # buildings stand off the drivable area
-            for i in self._buildings.query(SPolygon(corners), predicate="intersects"):
+            ego_poly = SPolygon(corners)
+            for i in self._buildings.query(ego_poly, predicate="intersects"):
                 bid = self._building_ids[int(i)]
-                contacts[bid] = Collision(bid, "static", "building")
-        new = tuple(c for k, c in contacts.items() if k not in self._contacts)
+                c = ego_poly.intersection(self._buildings.geometries[int(i)]).centroid
+                contacts[bid] = ("static", "building", (c.x, c.y) if not c.is_empty else (m.x_m, m.y_m))
+        new = tuple(self._collision(k, *v, actors, ego_lane) for k, v in contacts.items() if k not in self._contacts)
         self._contacts = set(contacts)
         lights = []
         passed = []
-        sub = self._sub
         for tls_id, link, dist, state in libsumo.vehicle.getNextTLS(EGO_ID):
             if dist > LIGHT_RANGE_M:
                 break
@@ -304,6 +356,58 @@ class World:
         fired, self._fired = tuple(self._fired), []
         return WorldState(self.step_index, self.step_index / STEPS_PER_S, ego, actors, tuple(lights), new,
                           tuple(passed), fired, tuple(sub[VAR["edges"]][max(0, sub[VAR["route_index"]]):]))
+
+    def _collision(self, other: str, kind: str, source: str, xy, actors: tuple[Actor, ...],
+                   ego_lane: str) -> Collision:
+        """The full record of a contact that began this step (see state.Collision)."""
+        if source in ("road_edge", "building"):
+            return Collision(other, "static", source, float(xy[0]), float(xy[1]), ego_lane_id=ego_lane)
+        kind = kind or self._kind_of(other)
+        a = next((a for a in actors if a.id == other), None)
+        pose = (a.x_m, a.y_m, a.yaw_rad, a.speed_mps, a.length_m, a.width_m) if a is not None else None
+        edge = lane = ""
+        parked = False
+        if kind != "pedestrian":
+            try:
+                edge, lane = libsumo.vehicle.getRoadID(other), libsumo.vehicle.getLaneID(other)
+                parked = other.startswith(PARKED_PREFIXES) or libsumo.vehicle.isStoppedParking(other)
+                if pose is None:
+                    yaw, half = yaw_of(libsumo.vehicle.getAngle(other)), libsumo.vehicle.getLength(other) / 2
+                    fx, fy = libsumo.vehicle.getPosition(other)
+                    pose = (fx - half * math.cos(yaw), fy - half * math.sin(yaw), yaw,
+                            libsumo.vehicle.getSpeed(other), 2 * half, libsumo.vehicle.getWidth(other))
+            except libsumo.TraCIException:
+                pass
+        elif pose is None:
+            try:
+                x, y = libsumo.person.getPosition(other)
+                pose = (x, y, yaw_of(libsumo.person.getAngle(other)), libsumo.person.getSpeed(other),
+                        *PEDESTRIAN_BOX_M)
+            except libsumo.TraCIException:
+                pass
+        pose = pose or (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        in_junction = ego_lane.startswith(":") or edge.startswith(":")
+        if kind == "pedestrian" and not in_junction:
+            try:
+                in_junction = libsumo.person.getRoadID(other).startswith(":")
+            except libsumo.TraCIException:
+                pass
+        node = e_state = o_state = priority = ""
+        if in_junction:
+            if self._ego_junction is not None:
+                node, e_state = self._ego_junction
+            else:
+                node, e_state = self._link_state(ego_lane, EGO_ID)
+            if kind != "pedestrian" and lane:
+                o_node, o_state = self._link_state(lane, other)
+                if o_node != node:
+                    node = node or o_node
+                    o_state = "" if o_node and node != o_node else o_state
+            if e_state in _LINK_RANK and o_state in _LINK_RANK:
+                re, ro = _LINK_RANK[e_state], _LINK_RANK[o_state]
+                priority = "ego" if re > ro else "other" if ro > re else "equal"
+        return Collision(other, kind, source, *(float(v) for v in pose), edge, lane, bool(parked), ego_lane,
+                         in_junction, node, e_state, o_state, priority)
 
     @staticmethod
     def _kind_of(actor_id: str) -> str:
@@ -432,6 +536,11 @@ class World:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _junction_of(internal_lane: str) -> str:
+    """':b1_4_0' (an internal lane) -> 'b1' (its junction)."""
+    return internal_lane[1:].rsplit("_", 2)[0] if internal_lane.startswith(":") else ""
 
 
 @dataclass

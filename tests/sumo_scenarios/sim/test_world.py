@@ -105,6 +105,39 @@ def test_driving_into_a_blocker_is_a_vehicle_collision(library):
             if hits:
                 break
         assert hits and hits[0].other_id == "blocker0"
+        hit = hits[0]
+        assert hit.other_parked and not hit.in_junction and hit.priority == "" and hit.speed_mps == 0.0
+        assert hit.other_lane_id.startswith(hit.other_edge_id) and hit.other_edge_id in world.route
+        ahead = (hit.x_m - st.ego.x_m) * math.cos(st.ego.yaw_rad) + (hit.y_m - st.ego.y_m) * math.sin(st.ego.yaw_rad)
+        assert 3.0 < ahead < 6.0  # box centres: the blocker stands just ahead of the ego
+
+
+def test_a_red_light_runner_hits_the_ego_in_the_junction_where_the_ego_has_priority(library):
+    import dataclasses
+    import json
+
+    from langauto.collisions import classify
+    from langauto.demo import LaneFollower
+
+    sc = load_scenario(library / "red_light_runner.toml")
+    sc = sc.replace(traffic=sc.traffic.__class__(vehicles=0), pedestrians=sc.pedestrians.__class__(count=0))
+    with World(sc) as world:
+        st = world.start()
+        driver = LaneFollower(world.route_path)
+        hits = []
+        for _ in range(200):
+            st = world.step(Control(steer=driver.act(st).steer, throttle=0.4))  # on green, into the junction
+            hits += [c for c in st.collisions if c.other_kind == "vehicle"]
+            if hits:
+                break
+        hit = hits[0]
+        assert hit.other_id == "runner0" and hit.in_junction and hit.junction_id == "g11"
+        assert (hit.ego_link_state, hit.other_link_state, hit.priority) == ("G", "r", "ego")
+        assert hit.other_edge_id.startswith(":") and hit.ego_lane_id.startswith(":g11_")
+        d = json.loads(json.dumps(dataclasses.asdict(hit)))
+        e = st.ego
+        assert classify(d, {"x_m": e.x_m, "y_m": e.y_m, "yaw_rad": e.yaw_rad, "speed_mps": e.speed_mps,
+                            "edge_id": e.edge_id}) == "side_impact_junction_ego_priority"
 
 
 def test_red_light_crossing_is_reported():
