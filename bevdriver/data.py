@@ -1,16 +1,35 @@
-"""A PyTorch ``Dataset`` over instruction clips written by ``langauto collect``.
+"""PyTorch datasets over a ``langauto collect`` folder, read through the contract in :mod:`langauto.dataset`.
 
-Each item is one clip: up to ``history`` frames ending at the clip's last frame (the frames
-before the clip's start are not used), with
+Frames are decoded by ``langauto.dataset.read_frame`` (JPEG q90 cameras, float16 LiDAR) and turned
+into tensors by :func:`frame_inputs`, the same two steps an agent takes on a live frame
+(``frame_inputs(live_frame(obs.cameras, obs.lidar), n)``): training and evaluation see identical inputs.
+
+:class:`ClipDataset`, one item per instruction clip: the last ``history`` frames of the clip (frames
+before the clip's start are not used), padded at the end to ``history`` frames when ``pad``:
 
 - ``rgb``: (T, 4, 3, H, W) uint8, cameras front/left/right/rear
-- ``lidar``: (T, P, 4) float32, cut or zero-padded to ``lidar_points`` (x, y, z, intensity, ego frame)
+- ``lidar``: (T, P, 4) float32 (x, y, z, intensity, ego frame), cut or zero-padded to ``lidar_points``
+  (:func:`langauto.dataset.fixed_points`); ``lidar_valid``: (T, P) bool, real points
 - ``speed``: (T,) float32 m/s
-- ``waypoints``: (5, 2) float32, the ego's positions 0.5 s, 1.0 s, ... 2.5 s after the last frame,
-  in the last frame's ego frame (x forward, y left, metres)
-- ``completed``: (T,) int64, 1 on the clip's last frame when the instruction is done there, else 0
+- ``waypoints``: (T, 5, 2) float32: for EACH frame, its own next positions 0.5, 1.0, ... 2.5 s later,
+  in that frame's ego frame (x forward, y left, m); ``waypoint_valid``: (T, 5) bool, positions the
+  ego actually drove (False past the episode's end, where the recorder repeats the last position)
+- ``completed``: (T,) int64, 1 on the clip's last frame when its instruction is done there, else 0
+  (a clip ends where its instruction is done, so no frame after completion is in a clip)
+- ``valid``: (T,) bool, real frames (False on padding; every padded tensor is zero there)
+- ``frame``: (T,) int64, the frames' steps in the episode (-1 on padding)
 - ``instruction``: the text exactly as the harness showed it (the same vocabulary at evaluation);
-  ``instruction_id``, ``misleading``
+  ``instruction_id`` (int), ``misleading`` (bool)
+
+:class:`FrameDataset`, one item per recorded frame, for the BEV encoder's pre-training:
+
+- ``rgb`` (4, 3, H, W) uint8, ``lidar`` (P, 4) float32, ``lidar_valid`` (P,) bool, as above
+- ``detection``: (20, 20, 7) float32 InterFuser grid; ``light_state``: int64 index into
+  ``langauto.dataset.LIGHT_CLASSES`` (red, yellow, green, none; an unlit light is none);
+  ``stop_sign``, ``junction``: int64 0/1
+- ``semantic``: (H, W) uint8 CARLA class ids of the front camera (``.long()`` for the loss)
+- ``episode``, ``frame``: int64, the episode's index in ``episodes`` and the frame's step (for the
+  temporal contrastive loss: frames of one episode, near or far in steps)
 """
 
 from __future__ import annotations
@@ -22,50 +41,97 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-CAMERAS = ("front", "left", "right", "rear")
-WAYPOINT_STEPS = (5, 10, 15, 20, 25)  # 0.5 s apart at 10 Hz, from the 50 future positions
+from langauto import dataset as D
+from langauto.dataset import CAMERAS, WAYPOINT_STEPS, FrameArrays  # noqa: F401  (re-exported)
+
+
+def frame_inputs(frame: FrameArrays, lidar_points: int) -> dict[str, torch.Tensor]:
+    """Model inputs of one frame: rgb (4, 3, H, W) uint8, lidar (P, 4) float32, lidar_valid (P,) bool."""
+    pts, valid = D.fixed_points(frame.lidar, lidar_points)
+    return {"rgb": torch.from_numpy(frame.rgb).permute(0, 3, 1, 2),  # (4, H, W, 3) -> (4, 3, H, W)
+            "lidar": torch.from_numpy(pts), "lidar_valid": torch.from_numpy(valid)}
+
+
+def _episodes(root: Path) -> list[Path]:
+    index = root / "index.json"
+    episodes = json.loads(index.read_text()) if index.exists() else []
+    return [root / ep["route_id"] for ep in episodes]
 
 
 class ClipDataset(Dataset):
-    def __init__(self, root: str | Path, history: int = 40, lidar_points: int = 4096, include_misleading: bool = True):
+    def __init__(self, root: str | Path, history: int = 40, lidar_points: int = 4096, include_misleading: bool = True,
+                 pad: bool = True):
+        if history < 1 or lidar_points < 1:
+            raise ValueError(f"history and lidar_points: expected >= 1, got {history}, {lidar_points}")
         self.root = Path(root)
-        self.history, self.lidar_points = history, lidar_points
+        self.history, self.lidar_points, self.pad = history, lidar_points, pad
         self.items: list[tuple[Path, dict]] = []
-        index = self.root / "index.json"
-        episodes = json.loads(index.read_text()) if index.exists() else []
-        for ep in episodes:
-            ep_dir = self.root / ep["route_id"]
-            clips = json.loads((ep_dir / "clips.json").read_text())["clips"]
-            for clip in clips:
+        for ep_dir in _episodes(self.root):
+            for clip in json.loads((ep_dir / "clips.json").read_text())["clips"]:
                 if clip["misleading"] and not include_misleading:
                     continue
-                if (ep_dir / "frames" / f"{clip['end']:06d}").exists():
+                if D.frame_dir(ep_dir, clip["end"]).exists():
                     self.items.append((ep_dir, clip))
 
     def __len__(self) -> int:
         return len(self.items)
 
-    def _frame(self, ep_dir: Path, k: int) -> tuple[np.ndarray, np.ndarray, dict]:
-        from PIL import Image
-
-        f = ep_dir / "frames" / f"{k:06d}"
-        rgb = np.stack([np.asarray(Image.open(f / f"rgb_{c}.jpg").convert("RGB")) for c in CAMERAS])  # (4, H, W, 3)
-        pts = np.load(f / "lidar.npy").astype(np.float32)  # (P', 4)
-        lidar = np.zeros((self.lidar_points, 4), dtype=np.float32)
-        lidar[: min(len(pts), self.lidar_points)] = pts[: self.lidar_points]
-        return rgb, lidar, json.loads((f / "measurements.json").read_text())
-
     def __getitem__(self, i: int) -> dict:
         ep_dir, clip = self.items[i]
         first = max(clip["start"], clip["end"] - self.history + 1)
-        frames = [self._frame(ep_dir, k) for k in range(first, clip["end"] + 1)]
-        rgb = torch.from_numpy(np.stack([f[0] for f in frames])).permute(0, 1, 4, 2, 3)  # (T, 4, 3, H, W)
-        lidar = torch.from_numpy(np.stack([f[1] for f in frames]))  # (T, P, 4)
-        speed = torch.tensor([f[2]["speed"] for f in frames], dtype=torch.float32)  # (T,)
-        future = frames[-1][2]["future_waypoints"]  # 50 x (x, y), last frame's ego frame
-        waypoints = torch.tensor([future[k - 1] for k in WAYPOINT_STEPS], dtype=torch.float32)  # (5, 2)
-        completed = torch.zeros(len(frames), dtype=torch.long)  # (T,)
+        steps = list(range(first, clip["end"] + 1))
+        n, t = len(steps), (self.history if self.pad else len(steps))
+        out = None
+        speed = torch.zeros(t)  # (T,)
+        waypoints = torch.zeros(t, len(WAYPOINT_STEPS), 2)  # (T, 5, 2)
+        waypoint_valid = torch.zeros(t, len(WAYPOINT_STEPS), dtype=torch.bool)  # (T, 5)
+        for j, step in enumerate(steps):
+            folder = D.frame_dir(ep_dir, step)
+            x = frame_inputs(D.read_frame(folder), self.lidar_points)
+            if out is None:  # (T, ...) zeros: padding stays zero
+                out = {k: torch.zeros((t, *v.shape), dtype=v.dtype) for k, v in x.items()}
+            for k, v in x.items():
+                out[k][j] = v
+            meas = D.read_measurements(folder)
+            speed[j] = meas["speed"]
+            waypoints[j] = torch.from_numpy(D.waypoint_targets(meas["future_waypoints"]))
+            known = meas.get("future_known", D.FUTURE_STEPS)  # datasets before format 2: all driven
+            waypoint_valid[j] = torch.tensor([k <= known for k in WAYPOINT_STEPS])
+        completed = torch.zeros(t, dtype=torch.long)  # (T,)
         if clip.get("completed", True):  # not when the clip was cut by the 20 s cap or the episode's end
-            completed[-1] = 1
-        return {"rgb": rgb, "lidar": lidar, "speed": speed, "waypoints": waypoints, "completed": completed,
-                "instruction": clip["text"], "instruction_id": clip["id"], "misleading": clip["misleading"]}
+            completed[n - 1] = 1
+        valid = torch.arange(t) < n  # (T,)
+        frame = torch.full((t,), -1, dtype=torch.long)
+        frame[:n] = torch.tensor(steps)
+        return {**out, "speed": speed, "waypoints": waypoints, "waypoint_valid": waypoint_valid,
+                "completed": completed, "valid": valid, "frame": frame, "instruction": clip["text"],
+                "instruction_id": clip["id"], "misleading": clip["misleading"]}
+
+
+class FrameDataset(Dataset):
+    def __init__(self, root: str | Path, lidar_points: int = 4096, semantic_camera: str = "front"):
+        if semantic_camera not in D.LABEL_CAMERAS:
+            raise ValueError(f"semantic_camera: expected one of {D.LABEL_CAMERAS}, got {semantic_camera!r}")
+        self.root = Path(root)
+        self.lidar_points, self.semantic_camera = lidar_points, semantic_camera
+        self.episodes = _episodes(self.root)
+        self.index: list[tuple[int, int]] = []  # (episode, step), steps ascending within an episode
+        for e, ep_dir in enumerate(self.episodes):
+            steps = sorted(int(p.name) for p in (ep_dir / D.FRAMES_DIR).iterdir() if p.name.isdigit())
+            self.index.extend((e, s) for s in steps)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict:
+        e, step = self.index[i]
+        folder = D.frame_dir(self.episodes[e], step)
+        meas = D.read_measurements(folder)
+        light = meas.get("light_state", meas["affected_light_state"])  # before format 2: the same 40 m rule
+        return {**frame_inputs(D.read_frame(folder), self.lidar_points),
+                "detection": torch.from_numpy(D.read_detection(folder)),  # (20, 20, 7)
+                "light_state": torch.tensor(D.light_class(light)),
+                "stop_sign": torch.tensor(int(meas["is_stop_sign_present"])),
+                "junction": torch.tensor(int(meas["is_junction"])),
+                "semantic": torch.from_numpy(D.read_semantic(folder, self.semantic_camera)),  # (H, W) uint8
+                "episode": torch.tensor(e), "frame": torch.tensor(step)}

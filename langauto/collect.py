@@ -1,22 +1,26 @@
 """The dataset recorder: the expert drives training routes and every 10 Hz frame is written.
 
-Layout of a dataset folder::
+Layout of a dataset folder (file names, encodings and dtypes are those of :mod:`langauto.dataset`,
+the contract the training datasets and the agents read through)::
 
     DIR/index.json                       episodes finished (route id, frames, split)
     DIR/<route>/episode.json             written last: the episode is complete
     DIR/<route>/clips.json               instruction clips and notices
     DIR/<route>/frames/000042/           one folder per frame, renamed into place when complete
-        rgb_front.jpg rgb_left.jpg rgb_right.jpg rgb_rear.jpg
+        rgb_front.jpg rgb_left.jpg rgb_right.jpg rgb_rear.jpg   (JPEG quality 90: dataset.encode_frame)
         depth_front.png ... (uint16, centimetres)   semantic_front.png ... (CARLA class ids)
         lidar.npy (float16, P x 4: x, y, z, intensity, ego frame)   lidar_semantic.npy (uint8)
         birdview.png  detection.npy (float16, 20 x 20 x 7)
         measurements.json  actors.json
 
 ``measurements.json`` uses LMDrive's keys where they apply (x, y, theta, speed, target_speed,
-command, steer, throttle, brake, weather_id, is_junction, is_vehicle_present, ...,
-future_waypoints: 50 future positions in the ego frame). The expert drives with small steering
-disturbances (so the data shows recoveries); the recorded controls are the expert's own. An
-interrupted collection resumes: finished episodes are kept, a half-written one is redone.
+command, steer, throttle, brake, weather_id, is_junction, is_vehicle_present, ...). Each frame also
+has ``future_waypoints``: the ego's next 50 positions (0.1 s ... 5.0 s later) in THAT frame's ego
+frame (x forward, y left, m), ``future_known``: how many of them were driven (at the episode's end
+the last position is repeated), and ``light_state``: the renderer's light label (red, yellow,
+green, off or none). The expert drives with small steering disturbances (so the data shows
+recoveries); the recorded controls are the expert's own. An interrupted collection resumes:
+finished episodes are kept, a half-written one is redone.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from langauto import dataset as D
 from langauto.agents import Observation, RouteInfo
 from langauto.agents.expert import ExpertAgent
 from langauto.instructions import Instructor
@@ -42,8 +47,8 @@ from sumo_scenarios.ego import Control
 from sumo_scenarios.sensors.labels import to_ego
 from sumo_scenarios.weather import weather_id
 
-FUTURE = 50  # future waypoints per frame (5 s at 10 Hz)
-CAMERAS_DEPTH = ("front", "left", "right")
+FORMAT = 2  # episode.json's "format": 2 adds future_known and light_state to measurements.json
+FUTURE = D.FUTURE_STEPS  # future positions per frame (5 s at 10 Hz)
 
 
 @dataclass(frozen=True)
@@ -55,7 +60,6 @@ class CollectConfig:
     min_clip_frames: int = 20  # 2 s
     max_clip_frames: int = 200  # 20 s
     misleading_clip_frames: tuple[int, int] = (32, 160)
-    jpeg_quality: int = 90
     max_frames: int = 3000  # per episode
     max_stopped_s: float = 60.0  # an episode ends after standing this long (a jam teaches nothing more)
 
@@ -82,7 +86,8 @@ def _measurements(st, control: Control, expert: Control, route: Route, progress_
         "should_slow": bool(light and light.state in ("red", "yellow")) or any(
             a.kind == "pedestrian" for a in near),
         "should_brake": bool(expert.brake > 0.3), "affected_light": light.tls_id if light else "",
-        "affected_light_state": light.state if light else "none", "route_progress_m": progress_s,
+        "affected_light_state": light.state if light else "none", "light_state": frame.labels.light_state,
+        "route_progress_m": progress_s,
         "step": st.step, "time_s": st.time_s,
     }
 
@@ -104,26 +109,16 @@ def _actors(st, signals: dict[str, str]) -> dict:
     return out
 
 
-def _write_frame(folder: Path, frame, meas: dict, actors: dict, quality: int) -> None:
-    from PIL import Image
-
-    tmp = folder.with_name(folder.name + ".tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    for name, cam in frame.cameras.items():
-        Image.fromarray(cam.rgb).save(tmp / f"rgb_{name}.jpg", quality=quality)
-        if name in CAMERAS_DEPTH:
-            depth_cm = np.clip(cam.depth_m * 100.0, 0, 65535).astype(np.uint16)
-            Image.fromarray(depth_cm).save(tmp / f"depth_{name}.png")
-            Image.fromarray(cam.semantic).save(tmp / f"semantic_{name}.png")
-    np.save(tmp / "lidar.npy", frame.lidar.astype(np.float16))
-    np.save(tmp / "lidar_semantic.npy", frame.lidar_semantic.astype(np.uint8))
-    np.save(tmp / "detection.npy", frame.labels.detection.astype(np.float16))
-    Image.fromarray(frame.labels.bev).save(tmp / "birdview.png")
-    (tmp / "measurements.json").write_text(json.dumps(meas))
-    (tmp / "actors.json").write_text(json.dumps(actors))
-    tmp.rename(folder)  # atomic: a frame folder is either complete or absent
+def write_frame_record(folder: Path, frame, meas: dict, actors: dict) -> None:
+    """Write one frame folder (atomically) from a SensorFrame, its measurements and actors."""
+    cams = frame.cameras
+    files = D.encode_frame({c: cams[c].rgb for c in D.CAMERAS}, frame.lidar)
+    files |= D.encode_labels({c: cams[c].depth_m for c in D.LABEL_CAMERAS},
+                             {c: cams[c].semantic for c in D.LABEL_CAMERAS}, frame.lidar_semantic,
+                             frame.labels.detection, frame.labels.bev)
+    files[D.MEASUREMENTS_FILE] = json.dumps(meas).encode()
+    files[D.ACTORS_FILE] = json.dumps(actors).encode()
+    D.write_frame(folder, files)
 
 
 def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfig(),
@@ -139,7 +134,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
         return json.loads(done.read_text())
     if ep_dir.exists():
         shutil.rmtree(ep_dir)  # a half-written episode is collected again from the start
-    (ep_dir / "frames").mkdir(parents=True)
+    (ep_dir / D.FRAMES_DIR).mkdir(parents=True)
     sc = scenario_for(route, 0, run_cfg)
     rng = random.Random(f"{sc.seed}:disturbances")
     t0 = time.perf_counter()
@@ -182,7 +177,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
     (ep_dir / "clips.json").write_text(json.dumps(clips, indent=1))
     summary = {"route_id": route.id, "town": route.town, "weather": route.weather, "split": split,
                "frames": n_frames, "clips": len(clips["clips"]), "seconds": round(time.perf_counter() - t0, 2),
-               "completed": passed >= len(waypoints) - 2}
+               "completed": passed >= len(waypoints) - 2, "format": FORMAT}
     done.write_text(json.dumps(summary, indent=1))
     return summary
 
@@ -191,12 +186,22 @@ def _flush(pending: list, ep_dir: Path, cfg: CollectConfig, final: bool) -> None
     """Write every pending frame whose 50 future positions are known (all of them at the end)."""
     while pending and (final or len(pending) > FUTURE):
         step, frame, meas, actors = pending.pop(0)
-        future = []
-        for k in range(FUTURE):  # the next 50 positions (the last one repeated at the episode's end)
-            src = pending[min(k, len(pending) - 1)][2] if pending else meas
-            future.append(_to_ego_xy(meas["theta"], src["x"] - meas["x"], src["y"] - meas["y"]))
-        meas["future_waypoints"] = future
-        _write_frame(ep_dir / "frames" / f"{step:06d}", frame, meas, actors, cfg.jpeg_quality)
+        meas["future_waypoints"], meas["future_known"] = future_positions(meas, [m for _s, _f, m, _a in pending])
+        write_frame_record(D.frame_dir(ep_dir, step), frame, meas, actors)
+
+
+def future_positions(meas: dict, later: list[dict]) -> tuple[list[tuple[float, float]], int]:
+    """The next 50 positions after a frame, in its ego frame, and how many were driven.
+
+    ``later`` are the following frames' measurements (x, y world); entry k of the result is where
+    the ego is k + 1 frames later. Past the last known frame its position is repeated (the frame's
+    own position when there is none).
+    """
+    future = []
+    for k in range(FUTURE):
+        src = later[min(k, len(later) - 1)] if later else meas
+        future.append(_to_ego_xy(meas["theta"], src["x"] - meas["x"], src["y"] - meas["y"]))
+    return future, min(FUTURE, len(later))
 
 
 def _to_ego_xy(theta: float, dx: float, dy: float) -> tuple[float, float]:

@@ -1,17 +1,22 @@
 """Controllers: plain numpy (no simulator, no neural network), each tested alone.
 
 - :func:`pure_pursuit` and :func:`speed_control`: the expert's and the baseline's path tracking.
+- :class:`WaypointController` (config :class:`PIDConfig`): BEVDriver's predicted waypoints (ego frame)
+  to Control, with LMDrive's two PID controllers and rules.
 
 Steering follows CARLA's sign (+ right); speeds in m/s; world frame for paths.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
-from sumo_scenarios.ego import EgoParams
+from sumo_scenarios.ego import Control, EgoParams
 
 
 def pure_pursuit(ego, path_xy: np.ndarray, path_s: np.ndarray, s_m: float, lookahead_m: float,
@@ -41,3 +46,124 @@ def speed_control(target_mps: float, speed_mps: float, params: EgoParams) -> tup
     if accel >= 0:
         return min(0.75, accel / params.max_accel_mps2 + 0.1 * target_mps / 10.0), 0.0
     return 0.0, min(1.0, -accel / params.max_brake_mps2)
+
+
+# --- BEVDriver's waypoint-to-control (LMDrive's controller) ------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PIDConfig:
+    """LMDrive's two PID controllers and rules; the integral window is the BEVDriver paper's 20 (LMDrive: 40).
+
+    A PID's integral is the mean of its last ``n`` errors (the window starts as ``n`` zeros), its
+    derivative the difference of the last two errors, per control step.
+    """
+
+    turn_kp: float = 1.25
+    turn_ki: float = 0.75
+    turn_kd: float = 0.3
+    turn_n: int = 20  # integral window, control steps
+    speed_kp: float = 5.0
+    speed_ki: float = 0.5
+    speed_kd: float = 1.0
+    speed_n: int = 20  # integral window, control steps
+    waypoint_dt_s: float = 0.5  # time between predicted waypoints: desired speed = |wp0 - wp1| / dt
+    brake_speed_mps: float = 0.1  # brake when the desired speed is below this
+    brake_ratio: float = 1.1  # ... or when speed / desired speed is above this
+    clip_delta_mps: float = 0.35  # the speed PID's error, desired - speed, is clipped to [0, this]
+    max_throttle: float = 0.75
+    still_speed_mps: float = 0.01  # below this the steering error is 0 (no integral wind-up standing still)
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.type == "int":
+                if type(v) is not int or v < 1:
+                    raise ValueError(f"{f.name}: expected an int >= 1, got {v!r}")
+            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"{f.name}: expected a finite float >= 0, got {v!r}")
+        if self.waypoint_dt_s <= 0:
+            raise ValueError(f"waypoint_dt_s: expected > 0, got {self.waypoint_dt_s!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PIDConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown PIDConfig key {unknown[0]!r} (known: {sorted(names)})")
+        return cls(**d)
+
+
+LMDRIVE_PID = PIDConfig(turn_n=40, speed_n=40)  # LMDrive's released controller
+
+
+class PID:
+    """One PID controller whose integral is the mean of the last ``n`` errors."""
+
+    def __init__(self, kp: float, ki: float, kd: float, n: int):
+        self.kp, self.ki, self.kd, self.n = kp, ki, kd, n
+        self.reset()
+
+    def reset(self) -> None:
+        self._window: deque[float] = deque([0.0] * self.n, maxlen=self.n)
+
+    def step(self, error: float) -> float:
+        self._window.append(float(error))
+        integral = sum(self._window) / self.n
+        derivative = self._window[-1] - self._window[-2] if self.n >= 2 else 0.0
+        return self.kp * error + self.ki * integral + self.kd * derivative
+
+
+@dataclass(frozen=True)
+class ControlTrace:
+    """What the last :meth:`WaypointController.step` computed (for logs and plots)."""
+
+    desired_speed_mps: float
+    aim_xy: tuple[float, float]  # ego frame, m
+    angle: float  # aim bearing, degrees / 90, + right
+    delta_mps: float  # the speed PID's clipped error
+    brake: bool
+
+
+class WaypointController:
+    """BEVDriver's waypoints -> Control: a turn PID on the aim bearing and a speed PID (LMDrive's rules).
+
+    ``step(waypoints, speed_mps)`` with waypoints (K >= 2, 2) in the ego frame (x forward, y left,
+    m), ``waypoint_dt_s`` apart. desired speed = |wp0 - wp1| / dt; aim = (wp0 + wp1) / 2;
+    angle = bearing of the aim in degrees / 90, + right (CARLA's steer sign; LMDrive computes
+    degrees(pi/2 - atan2(forward, right)) / 90 in its own frame, the same for aims ahead);
+    steer = clip(turn PID(angle), -1, 1); throttle = clip(speed PID(clip(desired - speed, 0, 0.35)),
+    0, 0.75); brake (full, throttle 0) when desired < 0.1 m/s or speed / desired > 1.1. Stateful:
+    ``reset()`` at the start of each route.
+    """
+
+    def __init__(self, cfg: PIDConfig = PIDConfig()):
+        self.cfg = cfg
+        self.turn = PID(cfg.turn_kp, cfg.turn_ki, cfg.turn_kd, cfg.turn_n)
+        self.speed = PID(cfg.speed_kp, cfg.speed_ki, cfg.speed_kd, cfg.speed_n)
+        self.last: ControlTrace | None = None
+
+    def reset(self) -> None:
+        self.turn.reset()
+        self.speed.reset()
+        self.last = None
+
+    def step(self, waypoints: np.ndarray, speed_mps: float) -> Control:
+        cfg = self.cfg
+        wp = np.asarray(waypoints, dtype=np.float64)
+        if wp.ndim != 2 or wp.shape[0] < 2 or wp.shape[1] != 2 or not np.all(np.isfinite(wp)):
+            raise ValueError(f"waypoints: expected finite (K >= 2, 2), got {wp.shape}")
+        speed = float(speed_mps)
+        desired = float(np.linalg.norm(wp[0] - wp[1])) / cfg.waypoint_dt_s  # m/s
+        brake = desired < cfg.brake_speed_mps or desired <= 0.0 or speed / desired > cfg.brake_ratio
+        aim = (wp[0] + wp[1]) / 2.0  # (2,) ego frame
+        angle = -math.degrees(math.atan2(aim[1], aim[0])) / 90.0  # + right: y is left in the ego frame
+        if speed < cfg.still_speed_mps:
+            angle = 0.0
+        steer = min(1.0, max(-1.0, self.turn.step(angle)))
+        delta = min(cfg.clip_delta_mps, max(0.0, desired - speed))
+        throttle = min(cfg.max_throttle, max(0.0, self.speed.step(delta)))
+        if brake:
+            throttle = 0.0
+        self.last = ControlTrace(desired, (float(aim[0]), float(aim[1])), angle, delta, brake)
+        return Control(steer=steer, throttle=throttle, brake=1.0 if brake else 0.0)

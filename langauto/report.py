@@ -68,6 +68,8 @@ def summarise(rows: list[dict]) -> list[dict]:
             n = sum(r.get("following", {}).get(family, [0, 0])[0] for r in rs)
             line[f"following_{family}"] = sum(r.get("following", {}).get(family, [0, 0])[1] for r in rs) / n
         line["controls_clamped"] = sum(r.get("controls_clamped", 0) for r in rs)
+        for cls in sorted({c for r in rs for c in r.get("collision_classes", {})}):
+            line[f"collisions_{cls}"] = sum(r.get("collision_classes", {}).get(cls, 0) for r in rs)
         line["completed"] = sum(1 for r in rs if r["status"] == "Completed")
         line["failed"] = len(rs) - line["completed"]
         out.append(line)

@@ -309,7 +309,7 @@ def failure_row(route: Route, rep: int, cfg: RunConfig, why: str, wall_s: float 
     meta = row_meta(route, rep, cfg, "unknown", "in-process" if cfg.agent in IN_PROCESS else "process")
     return {**meta, "ds": 0.0, "rc": 0.0, "is": 1.0, "status": f"Failed - crash: {why}", "infractions": {},
             "off_route_pct": 0.0, "distance_m": 0.0, "duration_s": 0.0, "per_km": {}, "misleading_shown": 0,
-            "misleading_complied": 0, "controls_clamped": 0, "following": {}, "wall_s": round(wall_s, 2),
+            "misleading_complied": 0, "controls_clamped": 0, "collision_classes": {}, "following": {}, "wall_s": round(wall_s, 2),
             "steps_per_s": 0.0}
 
 

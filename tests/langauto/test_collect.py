@@ -33,9 +33,10 @@ def test_frames_have_every_file_and_the_measurements(dataset):
     meas = json.loads((frame / "measurements.json").read_text())
     for key in ("x", "y", "theta", "speed", "target_speed", "command", "steer", "throttle", "brake", "weather_id",
                 "is_junction", "is_vehicle_present", "is_pedestrian_present", "is_red_light_present",
-                "should_brake", "future_waypoints"):
+                "should_brake", "future_waypoints", "future_known", "light_state"):
         assert key in meas
-    assert len(meas["future_waypoints"]) == 50
+    assert len(meas["future_waypoints"]) == 50 and meas["future_known"] == 50
+    assert json.loads((root / routes[0].id / "episode.json").read_text())["format"] == 2
     assert np.load(frame / "lidar.npy").dtype == np.float16
     assert not list((root / routes[0].id / "frames").glob("*.tmp"))
 
@@ -60,23 +61,34 @@ def test_clip_index_has_real_instructions(dataset):
 
 def test_dataset_reads_clips_into_tensors(dataset):
     torch = pytest.importorskip("torch")
-    from bevdriver.data import ClipDataset
+    from bevdriver.data import ClipDataset, FrameDataset
 
     root, _ = dataset
     ds = ClipDataset(root, history=40, lidar_points=2048)
     assert len(ds) >= 2
     item = ds[0]
-    t = item["rgb"].shape[0]
-    assert 1 <= t <= 40 and item["rgb"].shape[1:] == (4, 3, 120, 160) and item["rgb"].dtype == torch.uint8
-    assert item["lidar"].shape == (t, 2048, 4) and item["waypoints"].shape == (5, 2)
+    assert item["rgb"].shape == (40, 4, 3, 120, 160) and item["rgb"].dtype == torch.uint8
+    assert item["lidar"].shape == (40, 2048, 4) and item["waypoints"].shape == (40, 5, 2)
     assert isinstance(item["instruction"], str) and item["instruction"]
     done = 0
     for i in range(len(ds)):  # completion is marked on the last frame of clips whose instruction was done
-        _ep, clip = ds.items[i]
-        flags = ds[i]["completed"].tolist()
-        assert flags == [0] * (len(flags) - 1) + [1 if clip["completed"] else 0]
+        ep_dir, clip = ds.items[i]
+        it = ds[i]
+        n = int(it["valid"].sum())
+        assert 1 <= n <= 40 and it["frame"][n - 1] == clip["end"]
+        assert it["completed"].tolist() == [0] * (n - 1) + [1 if clip["completed"] else 0] + [0] * (40 - n)
         done += clip["completed"]
+        for j in (0, n - 6):  # each frame's own waypoints: its own ego frame, 0.5 s later = 5 frames on
+            a = json.loads((ep_dir / "frames" / f"{int(it['frame'][j]):06d}" / "measurements.json").read_text())
+            b = json.loads((ep_dir / "frames" / f"{int(it['frame'][j]) + 5:06d}" / "measurements.json").read_text())
+            c, s = np.cos(a["theta"]), np.sin(a["theta"])
+            dx, dy = b["x"] - a["x"], b["y"] - a["y"]
+            assert it["waypoints"][j, 0].tolist() == pytest.approx((c * dx + s * dy, -s * dx + c * dy), abs=1e-5)
     assert done >= 1
+    frames = FrameDataset(root, lidar_points=2048)
+    one = frames[10]
+    assert one["detection"].shape == (20, 20, 7) and one["semantic"].shape == (120, 160)
+    assert 0 <= one["light_state"].item() < 4 and one["frame"].item() == frames.index[10][1]
 
 
 def test_an_interrupted_collection_resumes(dataset, tmp_path):

@@ -1,0 +1,121 @@
+"""The process boundary's cost: a closed-loop step with the agent in-process vs in its own process.
+
+One tiny route (Town10) is driven for ``--steps`` steps twice per rig, with the same seed and the
+same trivial sensors agent (it reads nothing and answers a constant control): once called directly
+in the route's process, once through :class:`langauto.agents.process.AgentProcess` (observation
+pickled over a socket pair, three doubles back). Each step renders the rig, builds the
+observation, asks the agent, checks the control and steps the World, as the runner does.
+
+Prints per rig the per-step times, ``totals=`` (process step / in-process step) and ``ratio=``
+(the in-process step plus the boundary's extra time per agent call, over the in-process step: the
+same figure, less sensitive to other work on the machine); target ratio <= 1.10 at the lmdrive rig
+(4 x 224x224 cameras, 64 x 900 LiDAR). Also the bare round trip of one observation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from langauto.agents.base import Agent  # noqa: E402
+
+
+class ConstantAgent(Agent):
+    """Sees the sensors, answers a constant gentle throttle."""
+
+    name = "constant"
+    access = "sensors"
+    needs_sensors = True
+
+    def act(self, obs):
+        return (0.0, 0.3, 0.0)
+
+
+def drive(route, rig: str, steps: int, boundary: bool) -> tuple[float, float]:
+    """(mean seconds per step, mean seconds of the agent call alone) over ``steps`` steps."""
+    from langauto.agents import check_control
+    from langauto.agents.process import AgentProcess, InProcessAgent
+    from langauto.agents.base import RouteInfo
+    from langauto.instructions import Instructor
+    from langauto.runner import RunConfig, instruction_context, observation, scenario_for
+    from sumo_scenarios.sensors.render import Sensors
+    from sumo_scenarios.sensors.rig import PRESETS
+    from sumo_scenarios.sim import World
+
+    cfg = RunConfig()
+    sc = scenario_for(route, 0, cfg)
+    name = "agent_boundary:ConstantAgent"
+    if boundary:
+        agent = AgentProcess(name)
+    else:
+        agent = InProcessAgent.__new__(InProcessAgent)  # ours, in-process, without the registry's name check
+        agent.agent, agent.access, agent.needs_sensors, agent.name = ConstantAgent(), "sensors", True, "constant"
+    with World(sc, route=route.edges, start_s_m=route.start_s_m) as world:
+        st = world.start()
+        instructor = Instructor(route, cfg.instructions, sc.seed, instruction_context(world))
+        sensors = Sensors(world.files, PRESETS[rig], sc.weather, sc.seed)
+        agent.reset(RouteInfo(route.town, route.weather, "bench"))
+        agent.act(observation("sensors", 0, st, instructor.step(0, route.start_s_m, st),
+                              sensors.render(st, world.signal_states())))  # the first step is not timed
+        total = act = 0.0
+        for step in range(1, steps + 1):
+            t0 = time.perf_counter()
+            shown = instructor.step(step, route.start_s_m, st)
+            frame = sensors.render(st, world.signal_states())
+            obs = observation("sensors", step, st, shown, frame)
+            t1 = time.perf_counter()
+            control, _ = check_control(*agent.act(obs))
+            act += time.perf_counter() - t1
+            st = world.step(control)
+            total += time.perf_counter() - t0
+    agent.close()
+    return total / steps, act / steps
+
+
+def round_trip(rig: str, n: int = 200) -> float:
+    """Seconds for one observation of ``rig``'s size out and a control back, nothing else."""
+    import numpy as np
+
+    from langauto.agents.base import Observation, RouteInfo
+    from langauto.agents.process import AgentProcess
+    from sumo_scenarios.sensors.rig import PRESETS
+
+    r = PRESETS[rig]
+    cams = {c.name: np.zeros((c.height, c.width, 3), np.uint8) for c in r.cameras}
+    lidar = np.zeros((r.lidar.channels * r.lidar.azimuth_steps, 4), np.float32)
+    agent = AgentProcess("agent_boundary:ConstantAgent")
+    agent.reset(RouteInfo("Town10", "ClearNoon", "bench"))
+    obs = Observation(0, 0.0, 0.0, "Turn left.", "", cams, lidar)
+    agent.act(obs)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        agent.act(obs)
+    agent.close()
+    return (time.perf_counter() - t0) / n
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=150)
+    args = p.parse_args()
+    from langauto.routes import default_route_file, load_routes
+
+    route = next(r for r in load_routes(default_route_file("tiny")) if r.town == "Town10")
+    for rig in ("default", "lmdrive"):
+        inproc, inproc_act = drive(route, rig, args.steps, boundary=False)
+        proc, proc_act = drive(route, rig, args.steps, boundary=True)
+        rt = round_trip(rig)
+        # the step's other work is the same on both sides: the call's extra time over the in-process step
+        # is the boundary's cost, and it is less noisy than the two totals when other work shares the cores
+        calls = (inproc + proc_act - inproc_act) / inproc
+        print(f"{rig:8s} in-process {1000 * inproc:6.1f} ms/step (agent call {1000 * inproc_act:.2f} ms)  "
+              f"process {1000 * proc:6.1f} ms/step (agent call {1000 * proc_act:.2f} ms)  "
+              f"bare round trip {1000 * rt:.2f} ms  totals={proc / inproc:.2f}  ratio={calls:.2f}")
+
+
+if __name__ == "__main__":
+    main()

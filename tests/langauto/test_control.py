@@ -1,0 +1,137 @@
+"""BEVDriver's waypoint controller alone, on hand-made waypoints, and driving the bicycle model."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from langauto.control import LMDRIVE_PID, PID, PIDConfig, WaypointController
+from sumo_scenarios.ego import EgoMotion, bicycle_step
+
+
+def _straight(speed_mps=5.0):
+    return np.array([(speed_mps * 0.5 * k, 0.0) for k in range(1, 6)])
+
+
+def _arc(radius_m, speed_mps=5.0, left=True):
+    """5 waypoints 0.5 s apart on a circle through the ego, heading along x (ego frame, y left)."""
+    a = np.array([speed_mps * 0.5 * k / radius_m for k in range(1, 6)])
+    y = radius_m * (1 - np.cos(a))
+    return np.column_stack([radius_m * np.sin(a), y if left else -y])
+
+
+def test_defaults_are_lmdrive_gains_with_the_papers_window():
+    cfg = PIDConfig()
+    assert (cfg.turn_kp, cfg.turn_ki, cfg.turn_kd) == (1.25, 0.75, 0.3)
+    assert (cfg.speed_kp, cfg.speed_ki, cfg.speed_kd) == (5.0, 0.5, 1.0)
+    assert (cfg.turn_n, cfg.speed_n, LMDRIVE_PID.turn_n, LMDRIVE_PID.speed_n) == (20, 20, 40, 40)
+    assert (cfg.brake_speed_mps, cfg.brake_ratio, cfg.clip_delta_mps, cfg.max_throttle) == (0.1, 1.1, 0.35, 0.75)
+
+
+def test_straight_waypoints_from_standstill_drive_straight_on():
+    ctl = WaypointController()
+    c = ctl.step(_straight(), 0.0)
+    assert c.steer == 0.0 and c.throttle > 0.0 and c.brake == 0.0
+    assert ctl.last.desired_speed_mps == pytest.approx(5.0) and ctl.last.delta_mps == pytest.approx(0.35)
+    assert c.throttle == 0.75  # 5.0 * 0.35 + ... clipped
+
+
+def test_a_left_curve_steers_left_negative_as_carla():
+    left, right = WaypointController(), WaypointController()
+    cl, cr = left.step(_arc(15.0, left=True), 5.0), right.step(_arc(15.0, left=False), 5.0)
+    assert cl.steer < 0.0 < cr.steer and cl.steer == pytest.approx(-cr.steer)
+    assert left.last.angle < 0 and left.last.aim_xy[1] > 0  # aim to the left (y left), angle + right
+
+
+def test_no_steering_wind_up_standing_still():
+    ctl = WaypointController()
+    assert ctl.step(_arc(10.0), 0.0).steer == 0.0
+    assert ctl.step(_arc(10.0), 0.5).steer < 0.0
+
+
+def test_stopped_waypoints_brake():
+    ctl = WaypointController()
+    c = ctl.step(np.array([(0.02, 0.0), (0.04, 0.0), (0.05, 0.0), (0.05, 0.0), (0.05, 0.0)]), 0.0)  # 0.04 m/s
+    assert c.brake == 1.0 and c.throttle == 0.0
+    assert ctl.step(np.zeros((5, 2)), 3.0).brake == 1.0  # all at the ego: desired 0
+
+
+def test_faster_than_desired_brakes():
+    ctl = WaypointController()
+    assert ctl.step(_straight(5.0), 5.4).brake == 0.0  # 1.08 x desired
+    c = ctl.step(_straight(5.0), 5.6)  # 1.12 x desired
+    assert c.brake == 1.0 and c.throttle == 0.0
+
+
+def test_the_integral_is_the_mean_of_the_last_n_errors():
+    pid = PID(0.0, 1.0, 0.0, n=20)
+    assert [pid.step(1.0) for _ in range(5)][-1] == pytest.approx(5 / 20)
+    assert [pid.step(1.0) for _ in range(15)][-1] == pytest.approx(1.0)
+    assert pid.step(1.0) == pytest.approx(1.0)  # full window: stays the mean
+    outs = [pid.step(0.0) for _ in range(20)]
+    assert outs[9] == pytest.approx(10 / 20) and outs[-1] == 0.0  # forgotten after n samples
+    wide = PID(0.0, 1.0, 0.0, n=40)
+    assert [wide.step(1.0) for _ in range(20)][-1] == pytest.approx(0.5)
+    d = PID(0.0, 0.0, 1.0, n=20)
+    assert [d.step(e) for e in (1.0, 1.0, 3.0)] == [1.0, 0.0, 2.0]
+
+
+def test_window_is_a_config_field():
+    short, long_ = WaypointController(PIDConfig(turn_n=5)), WaypointController(PIDConfig(turn_n=40))
+    for _ in range(5):
+        s, lg = short.step(_arc(15.0), 5.0), long_.step(_arc(15.0), 5.0)
+    assert abs(s.steer) > abs(lg.steer)  # the short window's integral fills faster
+
+
+def test_deterministic_and_reset():
+    rng = np.random.default_rng(3)
+    seq = [(np.cumsum(rng.uniform(0.5, 3.0, (5, 2)) * [1, 0.2], axis=0), float(rng.uniform(0, 8))) for _ in range(30)]
+    a, b = WaypointController(), WaypointController()
+    run_a = [a.step(w, v) for w, v in seq]
+    assert run_a == [b.step(w, v) for w, v in seq]
+    a.reset()
+    assert a.last is None and [a.step(w, v) for w, v in seq] == run_a
+
+
+def test_config_rejects_unknown_keys_and_bad_values():
+    assert PIDConfig.from_dict({"turn_n": 40}) == dataclasses.replace(PIDConfig(), turn_n=40)
+    with pytest.raises(ValueError, match="turn_kpp"):
+        PIDConfig.from_dict({"turn_kpp": 1.0})
+    for bad in ({"turn_n": 0}, {"speed_n": 2.5}, {"turn_kp": "1"}, {"max_throttle": float("nan")},
+                {"waypoint_dt_s": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            PIDConfig(**bad)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        PIDConfig().turn_kp = 2.0
+
+
+def test_bad_waypoints_raise():
+    ctl = WaypointController()
+    for wp in (np.zeros((1, 2)), np.zeros((5, 3)), np.full((5, 2), np.nan)):
+        with pytest.raises(ValueError, match="waypoints"):
+            ctl.step(wp, 1.0)
+
+
+@pytest.mark.parametrize("ccw", [True, False])
+def test_tracks_a_circle_with_the_bicycle_model(ccw):
+    radius, speed, dt = 20.0, 5.0, 0.1
+    sign = 1.0 if ccw else -1.0
+
+    def waypoints(m):  # the next 5 points 0.5 s apart on the circle at 5 m/s, ego frame
+        phi = math.atan2(m.y_m, m.x_m) + sign * speed * 0.5 * np.arange(1, 6) / radius
+        dx, dy = radius * np.cos(phi) - m.x_m, radius * np.sin(phi) - m.y_m
+        c, s = math.cos(m.yaw_rad), math.sin(m.yaw_rad)
+        return np.column_stack([c * dx + s * dy, -s * dx + c * dy])
+
+    m, ctl = EgoMotion(radius, 0.0, sign * math.pi / 2, 0.0), WaypointController()
+    radial, speeds, turned = [], [], 0.0
+    for _ in range(100):  # 10 s from standstill
+        phi0 = math.atan2(m.y_m, m.x_m)
+        m = bicycle_step(m, ctl.step(waypoints(m), m.speed_mps), dt)
+        turned += (math.atan2(m.y_m, m.x_m) - phi0 + math.pi) % (2 * math.pi) - math.pi
+        radial.append(math.hypot(m.x_m, m.y_m) - radius)
+        speeds.append(m.speed_mps)
+    assert max(abs(e) for e in radial) < 0.3  # stays on the circle
+    assert np.mean(speeds[50:]) == pytest.approx(speed, abs=0.25) and max(speeds) < 1.15 * speed
+    assert sign * turned * radius == pytest.approx(speed * 10 - 5, abs=5)  # ~45 m along it (the first ~2 s speeding up)
