@@ -1,29 +1,243 @@
-"""``langauto``: one command line with sub-commands (``langauto --help``)."""
+"""``langauto``: one command line with sub-commands (``langauto --help``).
+
+One error boundary: a mistake in the command line ends in one ``error: ...`` line on stderr and
+exit 2; bad input (a file that is not what it should be, a scenario that does not fit its network)
+in one ``error: ...`` line and exit 1. ``--debug`` (anywhere on the line) adds the traceback. Options
+are checked where they are parsed (their ``type=``), before anything runs.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 from pathlib import Path
 
+MAX_REPS = 1000
+MAX_WORKERS = 256
+
+
+class UsageError(Exception):
+    """The command line is wrong (exit 2)."""
+
+
+class InputError(Exception):
+    """An input file or value is wrong (exit 1)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a mistake is one line (``error: langauto run: argument --reps: ...``), not usage + error."""
+
+    def error(self, message):  # noqa: D102 - argparse's hook
+        raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
+# ------------------------------------------------------------------ option types (checked where parsed)
+def _number(kind, lo=None, hi=None, lo_open=False, what="a number"):
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if kind is float and not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        if (lo is not None and (v <= lo if lo_open else v < lo)) or (hi is not None and v > hi):
+            rng = f"{'(' if lo_open else '['}{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}" + (
+                "]" if hi is not None else ")")
+            raise argparse.ArgumentTypeError(f"expected {what} in {rng}, got {text!r}")
+        return v
+
+    parse.__name__ = what  # argparse names the type in its own messages
+    return parse
+
+
+positive_int = lambda hi=None: _number(int, 0, hi, lo_open=True, what="an integer")  # noqa: E731
+nonneg_int = lambda hi=None: _number(int, 0, hi, what="an integer")  # noqa: E731
+positive_float = lambda hi=None: _number(float, 0, hi, lo_open=True, what="a number")  # noqa: E731
+nonneg_float = lambda hi=None: _number(float, 0, hi, what="a number")  # noqa: E731
+
+
+def weather_name(text: str) -> str:
+    from sumo_scenarios.weather import WEATHERS
+
+    if text not in WEATHERS:
+        raise argparse.ArgumentTypeError(f"unknown weather {text!r}: expected one of {', '.join(WEATHERS)}")
+    return text
+
+
+def map_ref(text: str) -> str:
+    """A town name, or an existing .net.xml / .xodr file of that kind (checked, not built)."""
+    from towns import BuildError, check_map_ref
+
+    try:
+        return check_map_ref(text)
+    except BuildError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def existing_file(text: str) -> str:
+    p = Path(text)
+    if not text or not p.exists():
+        raise argparse.ArgumentTypeError(f"{text!r}: no such file")
+    if p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: is a folder, expected a file")
+    if not os.access(p, os.R_OK):
+        raise argparse.ArgumentTypeError(f"{text}: not readable")
+    return text
+
+
+def existing_dir(text: str) -> str:
+    p = Path(text)
+    if not text or not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r}: no such folder")
+    return text
+
+
+def _writable_place(p: Path) -> None:
+    """The nearest existing folder at or above ``p`` must be a writable folder (``p`` is made there)."""
+    probe = p
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise argparse.ArgumentTypeError(f"{p}: cannot be made: {probe} is a file, not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"{p}: cannot be written: {probe} is not writable")
+
+
+def out_dir(text: str) -> str:
+    """A folder to write into: an existing writable folder, or one that can be made."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a folder, got an empty name")
+    p = Path(text)
+    if p.exists() and not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: is a file, expected a folder")
+    _writable_place(p)
+    return text
+
+
+def out_file(*suffixes: str):
+    def parse(text: str) -> str:
+        if not text.strip():
+            raise argparse.ArgumentTypeError("expected a file name, got an empty one")
+        p = Path(text)
+        if p.is_dir():
+            raise argparse.ArgumentTypeError(f"{text}: is a folder, expected a file name")
+        if suffixes and p.suffix.lower() not in suffixes:
+            raise argparse.ArgumentTypeError(f"{text}: expected a file ending in {' or '.join(suffixes)}")
+        _writable_place(p)
+        return text
+
+    parse.__name__ = "file"
+    return parse
+
+
+def agent_name(text: str) -> str:
+    from langauto.agents import agent_spec
+
+    try:
+        agent_spec(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def agent_option(text: str) -> tuple[str, object]:
+    """KEY=VALUE (VALUE read as JSON when it parses, else as a string)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.isidentifier():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY a Python name, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+    except RecursionError:
+        raise argparse.ArgumentTypeError(f"VALUE nested too deep in {text[:40]!r}...") from None
+
+
+def run_dir(text: str) -> str:
+    existing_dir(text)
+    if not (Path(text) / "results.jsonl").is_file():
+        raise argparse.ArgumentTypeError(f"{text}: no results.jsonl (not a langauto run folder)")
+    return text
+
+
+def check_agent_importable(name: str) -> None:
+    """Import ``--agent``'s module and find its class in a throw-away process (never in the harness's),
+    so a typo fails the command at once instead of every route; UsageError otherwise."""
+    import subprocess
+
+    from langauto.agents import BUILTIN, IN_PROCESS, agent_spec
+
+    if name in IN_PROCESS:
+        return
+    module, _, cls = agent_spec(name).partition(":")
+    env = dict(os.environ)
+    paths = [os.getcwd(), *(p for p in sys.path if p and os.path.isdir(p))]
+    env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
+    code = ("import importlib, sys\n"
+            "m = importlib.import_module(sys.argv[1])\n"
+            "c = getattr(m, sys.argv[2], None)\n"
+            "sys.exit(0 if isinstance(c, type) else 3)\n")
+    try:
+        proc = subprocess.run([sys.executable, "-c", code, module, cls], env=env, capture_output=True, text=True,
+                              timeout=120, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        raise UsageError(f"langauto run: argument --agent: importing {module} took more than 120 s") from None
+    if proc.returncode == 3:
+        raise UsageError(f"langauto run: argument --agent: module {module} has no class {cls!r}")
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["it failed"])[-1]
+        hint = " (the bevdriver agent is not installed)" if name in BUILTIN else ""
+        raise UsageError(f"langauto run: argument --agent: cannot import {module}{hint}: {last}")
+
+
+def _one_line(text: str) -> str:
+    return "; ".join(ln.strip() for ln in str(text).splitlines() if ln.strip()) or "(no message)"
+
 
 def _towns_build(args) -> int:
-    from towns import TOWN_NAMES, build_town, resolve_net
+    import shutil
+
+    from towns import TOWN_NAMES, build_town, is_map_file, map_label, resolve_net
     from towns.compile import convert_opendrive
 
     if args.opendrive:
+        if args.name or args.all:
+            raise UsageError("langauto towns build: give a NAME, --all or --opendrive FILE, not several")
         print(convert_opendrive(Path(args.opendrive), Path(args.out) if args.out else None))
         return 0
+    if args.name and args.all:
+        raise UsageError("langauto towns build: give a NAME or --all, not both")
     names = TOWN_NAMES if args.all or not args.name else [args.name]
     for name in names:
-        files = build_town(name, Path(args.out) if args.out else None) if name in TOWN_NAMES else resolve_net(name)
-        print(f"{name}: {files.net}" + (f"  {files.poly}" if files.poly else ""))
+        if name in TOWN_NAMES:
+            files = build_town(name, Path(args.out) if args.out else None)
+        elif name.endswith(".xodr"):
+            net = convert_opendrive(Path(name), Path(args.out) if args.out else None)
+            files = resolve_net(net)
+        else:
+            files = resolve_net(name)
+            from towns.netfile import read_net
+
+            read_net(files.net)  # a file that is not a readable network fails here
+            if args.out and is_map_file(name):
+                out = Path(args.out)
+                out.mkdir(parents=True, exist_ok=True)
+                label = map_label(name)
+                shutil.copyfile(files.net, out / f"{label}.net.xml")
+                if files.poly:
+                    shutil.copyfile(files.poly, out / f"{label}.poly.xml")
+                files = resolve_net(out / f"{label}.net.xml")
+        print(f"{map_label(name)}: {files.net}" + (f"  {files.poly}" if files.poly else ""))
     return 0
 
 
 def _towns_stats(args) -> int:
-    from towns import TOWN_NAMES, resolve_net
+    from towns import TOWN_NAMES, map_label, resolve_net
     from towns.carla import CARLA, check
     from towns.netfile import net_stats
 
@@ -33,8 +247,8 @@ def _towns_stats(args) -> int:
         files = resolve_net(ref)
         stats = net_stats(files.net)
         carla = CARLA.get(ref)
-        rows.append({"town": ref, "ours": stats.as_dict(), "carla": vars(carla) if carla else None,
-                     "failures": check(ref, stats) if carla else []})
+        rows.append({"town": map_label(ref), "net": str(files.net), "ours": stats.as_dict(),
+                     "carla": vars(carla) if carla else None, "failures": check(ref, stats) if carla else []})
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
@@ -61,10 +275,10 @@ def _towns_stats(args) -> int:
 
 def _towns_scene(args) -> int:
     from sumo_scenarios.sensors.scene import load_scene, to_trimesh
-    from towns import resolve_net
+    from towns import map_label, resolve_net
 
     scene = load_scene(resolve_net(args.name))
-    out = Path(args.out or f"{args.name}.glb")
+    out = Path(args.out or f"{map_label(args.name)}.glb")
     out.parent.mkdir(parents=True, exist_ok=True)
     to_trimesh(scene).export(out)
     counts = {}
@@ -77,6 +291,9 @@ def _towns_scene(args) -> int:
 
 
 def _scenario_check(args) -> int:
+    """Every file gets its verdict (ok / error, and warnings); exit 1 if any failed."""
+    import traceback
+
     from sumo_scenarios.scenario import ScenarioError, load_scenario
 
     bad = 0
@@ -84,11 +301,22 @@ def _scenario_check(args) -> int:
         try:
             sc = load_scenario(f)
         except ScenarioError as exc:
-            print(f"error: {exc}", file=sys.stderr)
+            print(f"error: {_one_line(exc)}", file=sys.stderr)
             bad += 1
             continue
+        except Exception as exc:  # an unforeseen failure on one file must not leave the others unchecked
+            if args.debug:
+                traceback.print_exc()
+            print(f"error: {f}: {_one_line(f'{type(exc).__name__}: {exc}')}", file=sys.stderr)
+            bad += 1
+            continue
+        for w in sc.warnings:
+            print(f"warning: {_one_line(w)}", file=sys.stderr)
         kinds = ", ".join(e.kind for e in sc.events) or "no events"
-        print(f"ok: {f}: {sc.map_ref}, seed {sc.seed}, {sc.duration_s:.0f} s, {kinds}")
+        print(f"ok: {f}: {sc.map_ref}, seed {sc.seed}, {sc.duration_s:.0f} s, {kinds}"
+              + (f" ({len(sc.warnings)} warning{'s' if len(sc.warnings) > 1 else ''})" if sc.warnings else ""))
+    if len(args.files) > 1:
+        print(f"{len(args.files) - bad} of {len(args.files)} files ok")
     return 1 if bad else 0
 
 
@@ -100,7 +328,15 @@ def _demo(args) -> int:
 
 
 def _render(args) -> int:
-    from langauto.render import main as render_main
+    from langauto.render import _same_map, main as render_main
+
+    if args.town and args.scenario:
+        from sumo_scenarios.scenario import load_scenario
+
+        sc = load_scenario(args.scenario, check_net=False)
+        if not _same_map(sc.map_ref, args.town):
+            raise UsageError(f"langauto render: --town {args.town} but {args.scenario} drives in {sc.map_ref}: "
+                             "give one of them")
 
     render_main(args.town, args.scenario, args.weather, Path(args.out), args.step, args.rig,
                 Path(args.record) if args.record else None)
@@ -109,38 +345,70 @@ def _render(args) -> int:
 
 def _routes_make(args) -> int:
     from langauto.routes import DEFAULT_COUNTS, benchmark_routes, default_route_file, save_routes, training_routes
-    from towns import TOWN_NAMES
+    from towns import TOWN_NAMES, is_map_file
 
     towns = tuple(args.towns or TOWN_NAMES)
     if args.split == "bench":
         tiers = [args.tier] if args.tier else list(DEFAULT_COUNTS)
+        if not args.out and any(is_map_file(t) for t in towns):
+            raise UsageError("langauto routes make: routes on your own maps need --out (the default overwrites the "
+                             "committed benchmark files)")
+        one_file = bool(args.out) and len(tiers) == 1
+        _check_out(args.out, one_file)
         for tier in tiers:
             counts = {tier: args.count or DEFAULT_COUNTS[tier]}
             routes = benchmark_routes(towns, counts, args.seed)
-            out = Path(args.out) if args.out and len(tiers) == 1 else (
+            out = Path(args.out) if one_file else (
                 Path(args.out) / f"langauto_{tier}.json" if args.out else default_route_file(tier))
             save_routes(routes, out)
             print(f"{out}: {len(routes)} {tier} routes")
     else:
+        _check_out(args.out, True)
         routes = training_routes(towns, args.count or 2, args.seed, args.split, not args.no_holdout)
+        if not routes:
+            raise UsageError(f"langauto routes make: no {args.split} routes: the towns asked for are held out "
+                             "(add --no-holdout)")
         out = Path(args.out or f"{args.split}_routes.json")
         save_routes(routes, out)
         print(f"{out}: {len(routes)} {args.split} routes")
     return 0
 
 
+def _check_out(out: str | None, one_file: bool) -> None:
+    if not out:
+        return
+    try:
+        (out_file(".json") if one_file else out_dir)(out)
+    except argparse.ArgumentTypeError as exc:
+        raise UsageError(f"langauto routes make: argument --out: {exc}") from None
+
+
 def _routes_show(args) -> int:
     from langauto.routes import default_route_file, load_routes
+    from towns import map_label
 
     path = Path(args.file) if args.file else default_route_file(args.tier or "tiny")
-    for r in load_routes(path):
-        if args.towns and r.town not in args.towns:
+    routes = load_routes(path)
+    if not routes:
+        raise InputError(f"{path}: no routes in the file")
+    wanted = {map_label(t) for t in args.towns or ()}
+    for r in routes:
+        if args.towns and r.town not in args.towns and map_label(r.town) not in wanted:
             continue
         turns = " ".join(f"{m.option}" + (f"@{m.junction}" if m.junction else "") +
                          (f"#{m.exit_number}" if m.exit_number else "") for m in r.manoeuvres
                          if m.option != "LANEFOLLOW")
-        print(f"{r.id:<20} {r.town} {r.tier:<5} {r.length_m:7.1f} m  {r.weather:<16} {turns}")
+        print(f"{r.id:<20} {map_label(r.town)} {r.tier:<5} {r.length_m:7.1f} m  {r.weather:<16} {turns}")
     return 0
+
+
+def _select(routes, towns) -> list:
+    from towns import map_label
+
+    if not towns:
+        return list(routes)
+    wanted = set(towns) | {map_label(t) for t in towns}
+    return [r for r in routes if r.town in wanted or map_label(r.town) in wanted]
 
 
 def _run(args) -> int:
@@ -149,18 +417,22 @@ def _run(args) -> int:
     from langauto.routes import default_route_file, load_routes
     from langauto.runner import RunConfig, run_benchmark
 
+    if args.address and args.backend != "ray":
+        raise UsageError("langauto run: argument --address: only with --backend ray")
+    if args.route_seed is not None and args.routes:
+        raise UsageError("langauto run: give --routes or --route-seed, not both")
     if args.route_seed is not None:  # fresh routes no agent has seen (the committed files are public)
         from langauto.routes import DEFAULT_COUNTS, benchmark_routes
         from towns import TOWN_NAMES
 
-        towns = tuple(t for t in TOWN_NAMES if not args.towns or t in args.towns)
+        towns = tuple(args.towns or TOWN_NAMES)
         routes = benchmark_routes(towns, {t: DEFAULT_COUNTS[t] for t in args.tier}, args.route_seed)
     else:
         files = [Path(args.routes)] if args.routes else [default_route_file(t) for t in args.tier]
-        routes = [r for f in files for r in load_routes(f) if not args.towns or r.town in args.towns]
+        routes = _select([r for f in files for r in load_routes(f)], args.towns)
     if not routes:
-        print("error: no routes selected", file=sys.stderr)
-        return 2
+        raise UsageError("langauto run: no routes selected (check --towns, --tier and --routes)")
+    check_agent_importable(args.agent)  # before any route runs
     options = _agent_options(args)
     cfg = RunConfig(agent=args.agent, reps=args.reps, seed=args.seed,
                     instructions=INSTRUCTION_PRESETS[args.instructions], traffic_scale=args.traffic_scale,
@@ -179,18 +451,8 @@ def _run(args) -> int:
 
 
 def _agent_options(args) -> dict:
-    """--agent-option KEY=VALUE (VALUE read as JSON when it parses, else as a string); --checkpoint DIR."""
-    import json
-
-    options = {}
-    for item in args.agent_option or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key.isidentifier():
-            raise SystemExit(f"error: --agent-option expects KEY=VALUE, got {item!r}")
-        try:
-            options[key] = json.loads(value)
-        except json.JSONDecodeError:
-            options[key] = value
+    """--agent-option KEY=VALUE (parsed by :func:`agent_option`); --checkpoint DIR."""
+    options = dict(args.agent_option or [])
     if args.checkpoint:
         options["checkpoint"] = str(Path(args.checkpoint).resolve())
     return options
@@ -210,10 +472,12 @@ def _collect(args) -> int:
     from towns import TOWN_NAMES
 
     if args.routes:
-        routes = load_routes(Path(args.routes))
+        routes = _select(load_routes(Path(args.routes)), args.towns)
     else:
         routes = training_routes(tuple(args.towns or TOWN_NAMES), args.count, args.seed, args.split,
                                  not args.no_holdout)
+    if not routes:
+        raise UsageError("langauto collect: no routes selected (Town05 is held out of training: --no-holdout)")
     cfg = CollectConfig(rig=args.rig, max_frames=args.max_frames)
     episodes = collect(routes, Path(args.out), cfg, workers=args.workers, split=args.split,
                        progress=not args.quiet)
@@ -225,133 +489,166 @@ def _collect(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
-    p = argparse.ArgumentParser(prog="langauto", description="LangAuto on SUMO", formatter_class=fmt)
+    common = _Parser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="print the traceback of an error")
+    p = _Parser(prog="langauto", description="LangAuto on SUMO", formatter_class=fmt, parents=[common])
     sub = p.add_subparsers(dest="command", required=True)
+    kw = {"formatter_class": fmt, "parents": [common]}
 
     towns = sub.add_parser("towns", help="build the towns and compare them with CARLA's", formatter_class=fmt)
     tsub = towns.add_subparsers(dest="towns_command", required=True)
-    b = tsub.add_parser("build", help="build one town (or --all) into the cache or --out", formatter_class=fmt)
-    b.add_argument("name", nargs="?", help="Town01 ... Town10, or a .net.xml path")
+    b = tsub.add_parser("build", help="build one town (or --all) into the cache or --out", **kw)
+    b.add_argument("name", nargs="?", type=map_ref, help="Town01 ... Town10, or a .net.xml/.xodr path")
     b.add_argument("--all", action="store_true", help="build all eight towns")
-    b.add_argument("--out", help="copy NAME.net.xml and NAME.poly.xml here")
-    b.add_argument("--opendrive", help="convert this .xodr map with netconvert instead")
+    b.add_argument("--out", type=out_dir, help="copy NAME.net.xml and NAME.poly.xml here")
+    b.add_argument("--opendrive", type=existing_file, help="convert this .xodr map with netconvert instead")
     b.set_defaults(func=_towns_build)
-    s = tsub.add_parser("stats", help="our figures next to CARLA's", formatter_class=fmt)
+    s = tsub.add_parser("stats", help="our figures next to CARLA's", **kw)
     s.add_argument("--json", action="store_true", help="machine-readable output")
-    s.add_argument("--net", action="append", help="a town name or .net.xml/.xodr path (repeatable; default: all)")
+    s.add_argument("--net", action="append", type=map_ref,
+                   help="a town name or .net.xml/.xodr path (repeatable; default: all)")
     s.set_defaults(func=_towns_stats)
-    g = tsub.add_parser("scene", help="export the town's 3-D sensor scene (trimesh) to .glb/.ply/.obj",
-                        formatter_class=fmt)
-    g.add_argument("name", help="Town01 ... Town10, or a .net.xml path")
-    g.add_argument("--out", help="file to write (default NAME.glb)")
+    g = tsub.add_parser("scene", help="export the town's 3-D sensor scene (trimesh) to .glb/.ply/.obj", **kw)
+    g.add_argument("name", type=map_ref, help="Town01 ... Town10, or a .net.xml/.xodr path")
+    g.add_argument("--out", type=out_file(".glb", ".ply", ".obj"), help="file to write (default NAME.glb)")
     g.set_defaults(func=_towns_scene)
 
     ro = sub.add_parser("routes", help="benchmark and training routes", formatter_class=fmt)
     rsub = ro.add_subparsers(dest="routes_command", required=True)
-    rm = rsub.add_parser("make", help="generate route files (seeded)", formatter_class=fmt)
+    rm = rsub.add_parser("make", help="generate route files (seeded)", **kw)
     rm.add_argument("--split", choices=["bench", "train", "val"], default="bench",
                     help="bench: the evaluation set (LangAuto counts); train/val: data collection routes")
     rm.add_argument("--tier", choices=["tiny", "short", "long"], help="only this tier (bench)")
-    rm.add_argument("--towns", nargs="+", help="towns (default: all eight)")
-    rm.add_argument("--count", type=int, help="routes per town and tier (default: 2 tiny, 2 short, 4 long)")
-    rm.add_argument("--seed", type=int, default=0, help="generation seed (0: the committed files)")
+    rm.add_argument("--towns", nargs="+", type=map_ref, help="towns or .net.xml/.xodr maps (default: all eight)")
+    rm.add_argument("--count", type=positive_int(100),
+                    help="routes per town and tier (default: 2 tiny, 2 short, 4 long)")
+    rm.add_argument("--seed", type=nonneg_int(), default=0, help="generation seed (0: the committed files)")
     rm.add_argument("--no-holdout", action="store_true", help="let training routes use Town05")
     rm.add_argument("--out", help="file (or folder for several tiers); default: the committed benchmark files")
     rm.set_defaults(func=_routes_make)
-    rs = rsub.add_parser("show", help="list a route file", formatter_class=fmt)
-    rs.add_argument("file", nargs="?", help="a route JSON (default: the committed file of --tier)")
+    rs = rsub.add_parser("show", help="list a route file", **kw)
+    rs.add_argument("file", nargs="?", type=existing_file, help="a route JSON (default: the committed file of --tier)")
     rs.add_argument("--tier", choices=["tiny", "short", "long"])
     rs.add_argument("--towns", nargs="+")
     rs.set_defaults(func=_routes_show)
 
-    run = sub.add_parser("run", help="run an agent closed-loop on benchmark routes and score it",
-                         formatter_class=fmt)
-    run.add_argument("--agent", default="expert", help="expert, baseline, bevdriver or package.module:Class")
+    run = sub.add_parser("run", help="run an agent closed-loop on benchmark routes and score it", **kw)
+    run.add_argument("--agent", default="expert", type=agent_name,
+                     help="expert, baseline, bevdriver or package.module:Class")
     run.add_argument("--tier", nargs="+", choices=["tiny", "short", "long"], default=["tiny"], help="route tiers")
-    run.add_argument("--towns", nargs="+", help="only these towns")
-    run.add_argument("--routes", help="a route JSON instead of the committed benchmark files")
-    run.add_argument("--reps", type=int, default=1, help="repetitions of each route")
-    run.add_argument("--workers", type=int, default=1, help="routes run in parallel processes")
-    run.add_argument("--seed", type=int, default=0, help="derives every random stream of the run")
+    run.add_argument("--towns", nargs="+", type=map_ref, help="only these towns (or .net.xml/.xodr maps)")
+    run.add_argument("--routes", type=existing_file, help="a route JSON instead of the committed benchmark files")
+    run.add_argument("--reps", type=positive_int(MAX_REPS), default=1, help="repetitions of each route")
+    run.add_argument("--workers", type=positive_int(MAX_WORKERS), default=1, help="routes run in parallel processes")
+    run.add_argument("--seed", type=nonneg_int(), default=0, help="derives every random stream of the run")
     run.add_argument("--instructions", choices=["langauto", "no_mislead"], default="langauto",
                      help="instruction preset (no_mislead: no misleading instructions)")
-    run.add_argument("--traffic-scale", type=float, default=0.5, help="share of LMDrive's background vehicles")
-    run.add_argument("--pedestrians", type=int, default=40, help="pedestrians walking in the town")
+    run.add_argument("--traffic-scale", type=nonneg_float(4.0), default=0.5,
+                     help="share of LMDrive's background vehicles, in [0, 4]")
+    run.add_argument("--pedestrians", type=nonneg_int(1000), default=40, help="pedestrians walking in the town")
     run.add_argument("--rig", choices=["default", "lmdrive"], default="default", help="sensor rig for sensor agents")
     run.add_argument("--record", action="store_true", help="one rerun file per route in OUT/recordings")
     run.add_argument("--backend", choices=["local", "ray"], default="local", help="local processes or Ray tasks")
     run.add_argument("--address", help="a Ray cluster address (with --backend ray)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
-    run.add_argument("--route-seed", type=int, help="generate fresh routes with this seed for the tiers and towns "
+    run.add_argument("--route-seed", type=nonneg_int(2**63 - 1),
+                     help="generate fresh routes with this seed for the tiers and towns "
                      "asked for, instead of the committed (public) files; use a large secret number")
     run.add_argument("--episode-logs", action="store_true",
                      help="keep each route's per-step log in OUT/episodes (for langauto rescore)")
-    run.add_argument("--agent-step-timeout-s", type=float, default=5.0,
+    run.add_argument("--agent-step-timeout-s", type=positive_float(3600.0), default=5.0,
                      help="an agent that does not answer a step within this fails its route")
-    run.add_argument("--agent-first-step-timeout-s", type=float, default=120.0,
+    run.add_argument("--agent-first-step-timeout-s", type=positive_float(86400.0), default=120.0,
                      help="the same for starting the agent, its reset and its first step")
-    run.add_argument("--wall-timeout-s", type=float, default=900.0,
+    run.add_argument("--wall-timeout-s", type=positive_float(7 * 86400.0), default=900.0,
                      help="a route's process running longer than this is killed (its log so far is scored)")
-    run.add_argument("--agent-option", action="append", metavar="KEY=VALUE",
+    run.add_argument("--agent-option", action="append", metavar="KEY=VALUE", type=agent_option,
                      help="a keyword argument for the agent's class (repeatable; VALUE as JSON or a string)")
-    run.add_argument("--checkpoint", help="the agent's checkpoint folder (bevdriver): --agent-option checkpoint=DIR")
-    run.add_argument("--out", required=True, help="results folder (resumes what is already there)")
+    run.add_argument("--checkpoint", type=existing_dir,
+                     help="the agent's checkpoint folder (bevdriver): --agent-option checkpoint=DIR")
+    run.add_argument("--out", required=True, type=out_dir, help="results folder (resumes what is already there)")
     run.set_defaults(func=_run)
 
-    rsc = sub.add_parser("rescore", help="recompute every result row of a run from its episode logs alone",
-                         formatter_class=fmt)
-    rsc.add_argument("dir", help="a run folder written with --episode-logs")
+    rsc = sub.add_parser("rescore", help="recompute every result row of a run from its episode logs alone", **kw)
+    rsc.add_argument("dir", type=run_dir, help="a run folder written with --episode-logs")
     rsc.set_defaults(func=_rescore)
 
-    co = sub.add_parser("collect", help="record a training dataset with the expert", formatter_class=fmt)
+    co = sub.add_parser("collect", help="record a training dataset with the expert", **kw)
     co.add_argument("--split", choices=["train", "val"], default="train", help="train: no held-out weathers")
-    co.add_argument("--towns", nargs="+", help="towns (default: all; training skips Town05)")
-    co.add_argument("--count", type=int, default=1, help="routes per town and tier")
-    co.add_argument("--routes", help="a route JSON instead of generated training routes")
-    co.add_argument("--seed", type=int, default=0, help="route generation seed")
+    co.add_argument("--towns", nargs="+", type=map_ref,
+                    help="towns or .net.xml/.xodr maps (default: all; training skips Town05)")
+    co.add_argument("--count", type=positive_int(100), default=1, help="routes per town and tier")
+    co.add_argument("--routes", type=existing_file, help="a route JSON instead of generated training routes")
+    co.add_argument("--seed", type=nonneg_int(), default=0, help="route generation seed")
     co.add_argument("--no-holdout", action="store_true", help="let training use Town05")
     co.add_argument("--rig", choices=["default", "lmdrive"], default="default", help="sensor rig")
-    co.add_argument("--max-frames", type=int, default=3000, help="per episode")
-    co.add_argument("--workers", type=int, default=2, help="parallel processes")
+    co.add_argument("--max-frames", type=positive_int(10**6), default=3000, help="per episode")
+    co.add_argument("--workers", type=positive_int(MAX_WORKERS), default=2, help="parallel processes")
     co.add_argument("--quiet", action="store_true")
-    co.add_argument("--out", required=True, help="dataset folder (resumes what is already there)")
+    co.add_argument("--out", required=True, type=out_dir, help="dataset folder (resumes what is already there)")
     co.set_defaults(func=_collect)
 
     sc = sub.add_parser("scenario", help="scenario files", formatter_class=fmt)
     ssub = sc.add_subparsers(dest="scenario_command", required=True)
-    c = ssub.add_parser("check", help="validate scenario files against their networks", formatter_class=fmt)
+    c = ssub.add_parser("check", help="validate scenario files against their networks (each gets a verdict)", **kw)
     c.add_argument("files", nargs="+")
     c.set_defaults(func=_scenario_check)
 
-    d = sub.add_parser("demo", help="drive a lane-following ego through a scenario and summarise",
-                       formatter_class=fmt)
-    d.add_argument("--scenario", help="a scenario TOML (default: sumo_scenarios/library/demo_town01.toml)")
-    d.add_argument("--record", help="render the sensors every step and record the run to this .rrd (rerun)")
+    d = sub.add_parser("demo", help="drive a lane-following ego through a scenario and summarise", **kw)
+    d.add_argument("--scenario", type=existing_file,
+                   help="a scenario TOML (default: sumo_scenarios/library/demo_town01.toml)")
+    d.add_argument("--record", type=out_file(".rrd"),
+                   help="render the sensors every step and record the run to this .rrd (rerun)")
     d.set_defaults(func=_demo)
 
-    r = sub.add_parser("render", help="a contact sheet of all sensors at one moment of a scenario",
-                       formatter_class=fmt)
-    r.add_argument("--town", help="a town (default Town01 when no --scenario is given)")
-    r.add_argument("--scenario", help="a scenario TOML; the lane follower drives its ego")
-    r.add_argument("--weather", help="a weather preset, e.g. HardRainNight (default: the scenario's)")
-    r.add_argument("--step", type=int, default=50, help="how many 0.1 s steps to drive before the picture")
+    r = sub.add_parser("render", help="a contact sheet of all sensors at one moment of a scenario", **kw)
+    r.add_argument("--town", type=map_ref, help="a town or .net.xml/.xodr map (default Town01 without --scenario)")
+    r.add_argument("--scenario", type=existing_file, help="a scenario TOML; the lane follower drives its ego")
+    r.add_argument("--weather", type=weather_name, help="a weather preset, e.g. HardRainNight (default: the scenario's)")
+    r.add_argument("--step", type=nonneg_int(36000), default=50,
+                   help="how many 0.1 s steps to drive before the picture (at most the scenario's duration)")
     r.add_argument("--rig", choices=["default", "lmdrive"], default="default", help="sensor rig preset")
-    r.add_argument("--out", default="sheet.png", help="PNG to write")
-    r.add_argument("--record", help="also record every step of the run to this .rrd (rerun)")
+    r.add_argument("--out", type=out_file(".png"), default="sheet.png", help="PNG to write")
+    r.add_argument("--record", type=out_file(".rrd"), help="also record every step of the run to this .rrd (rerun)")
     r.set_defaults(func=_render)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; every user mistake ends in one ``error:`` line (exit 2 usage, 1 input)."""
+    import traceback
+
     from sumo_scenarios.scenario import ScenarioError
     from towns import BuildError
 
-    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
     try:
+        args = build_parser().parse_args(argv)
+        args.debug = getattr(args, "debug", False) or debug
         return args.func(args)
-    except (ScenarioError, BuildError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except UsageError as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+    except (ScenarioError, BuildError, InputError, ValueError, OSError, RuntimeError) as exc:
+        if debug:
+            traceback.print_exc()
+        text = str(exc) if isinstance(exc, (ScenarioError, BuildError, InputError, ValueError)) else \
+            f"{type(exc).__name__}: {exc}"
+        print(f"error: {_one_line(text)}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # a bug on our side: still one line unless asked for the traceback
+        if debug:
+            traceback.print_exc()
+        print(f"error: internal error ({type(exc).__name__}: {_one_line(exc)}); run with --debug for the "
+              "traceback", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

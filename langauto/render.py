@@ -5,6 +5,7 @@ Also drives a whole run with sensors on and records it (``--record run.rrd``).
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from langauto.demo import LaneFollower
@@ -14,7 +15,7 @@ from sumo_scenarios.sensors.rig import PRESETS
 from sumo_scenarios.sim import DT_S, World
 
 DEFAULT_SCENE = """
-town = "{town}"
+{map_line}
 seed = 0
 duration_s = 30
 [traffic]
@@ -24,13 +25,40 @@ count = 40
 """
 
 
+def _same_map(a: str, b: str) -> bool:
+    from towns import is_map_file
+
+    if is_map_file(a) and is_map_file(b):
+        return Path(a).resolve() == Path(b).resolve()
+    return a == b
+
+
 def scenario_for(town: str | None, scenario: str | None, weather: str | None) -> Scenario:
+    """The scenario to drive: the file's (checked against its network), or a default scene in ``town``
+    (a town name or a .net.xml/.xodr map; no pedestrians on a map without sidewalks)."""
+    import json
+
+    from towns import is_map_file
+
     if scenario:
         sc = load_scenario(scenario)
-        if town and sc.map_ref != town:
+        if town and not _same_map(sc.map_ref, town):
             raise ScenarioError(str(scenario), "town", f"the town given with --town ({town})", sc.map_ref)
     else:
-        sc = loads_scenario(DEFAULT_SCENE.format(town=town or "Town01"), "<render>")
+        ref = town or "Town01"
+        key = "net" if is_map_file(ref) else "town"
+        if key == "net":
+            ref = str(Path(ref).resolve())
+        sc = loads_scenario(DEFAULT_SCENE.format(map_line=f"{key} = {json.dumps(ref)}"), "<render>")
+        from towns import resolve_net
+        from sumo_scenarios.scenario import check_network
+        from towns.netfile import edge_infos
+
+        net = resolve_net(sc.map_ref).net
+        if not any(e.has_sidewalk for e in edge_infos(net)):
+            print(f"note: {ref} has no sidewalks: the scene has no pedestrians")
+            sc = sc.replace(pedestrians=dataclasses.replace(sc.pedestrians, count=0))
+        sc = check_network(sc, net)
     return sc.replace(weather=weather) if weather else sc
 
 
@@ -69,6 +97,9 @@ def main(town: str | None, scenario: str | None, weather: str | None, out: Path,
     from sumo_scenarios.sensors.sheet import save_sheet
 
     sc = scenario_for(town, scenario, weather)
+    if step * DT_S > sc.duration_s:
+        raise ValueError(f"--step {step} ({step * DT_S:g} s) is past the end of {sc.source} "
+                         f"(duration_s = {sc.duration_s:g} s)")
     frame = drive(sc, step, rig, record)
     path = save_sheet(frame, out, f"{sc.name} {sc.map_ref} t={step * DT_S:.1f}s")
     print(f"wrote {path}" + (f" and {record}" if record else ""))

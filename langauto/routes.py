@@ -12,18 +12,21 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import random
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from sumo_scenarios.weather import HELD_OUT, WEATHERS, training_weathers
-from towns import resolve_net
+from towns import TOWN_NAMES, map_label, resolve_net
 from towns.netfile import edge_infos, edge_kind, junction_info, plan_route, shortest_path
 
 TIERS = {"tiny": (40.0, 150.0), "short": (150.0, 500.0), "long": (500.0, 1200.0)}
 DEFAULT_COUNTS = {"tiny": 2, "short": 2, "long": 4}
 HOLDOUT_TOWN = "Town05"
 ROUTES_DIR = Path(__file__).resolve().parent / "data" / "routes"
+_SAFE_ID = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}")
 TURNS = {"l": "LEFT", "L": "LEFT", "t": "LEFT", "r": "RIGHT", "R": "RIGHT", "s": "STRAIGHT"}
 
 
@@ -66,16 +69,29 @@ class Route:
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "<routes>") -> "Route":
+        if not isinstance(d, dict):
+            raise ValueError(f"{source}: expected each route to be a JSON object, got {type(d).__name__}")
         fields = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - fields - {"length_m"}
+        rid = d.get("id", "?")
         if unknown:
-            raise ValueError(f"{source}: route {d.get('id', '?')}: unknown keys {sorted(unknown)}")
+            raise ValueError(f"{source}: route {rid}: unknown keys {sorted(unknown)}")
+        edges, mans = d.get("edges"), d.get("manoeuvres", [])
+        if not isinstance(edges, list) or not edges or not all(isinstance(e, str) for e in edges):
+            raise ValueError(f"{source}: route {rid}: 'edges' must be a non-empty list of edge ids")
+        if not isinstance(mans, list) or not all(isinstance(m, dict) for m in mans):
+            raise ValueError(f"{source}: route {rid}: 'manoeuvres' must be a list of objects")
+        for key in ("id", "town", "tier", "weather"):
+            if not isinstance(d.get(key), str) or not d[key]:
+                raise ValueError(f"{source}: route {rid}: {key!r} must be a non-empty string")
         try:
-            mans = tuple(Manoeuvre(**m) for m in d.get("manoeuvres", []))
-            return cls(str(d["id"]), str(d["town"]), str(d["tier"]), tuple(d["edges"]), float(d["start_s_m"]),
-                       float(d["end_s_m"]), str(d["weather"]), mans)
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"{source}: route {d.get('id', '?')}: {exc}") from None
+            man = tuple(Manoeuvre(**m) for m in mans)
+            start, end = float(d["start_s_m"]), float(d["end_s_m"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{source}: route {rid}: {type(exc).__name__}: {exc}") from None
+        if not (math.isfinite(start) and math.isfinite(end) and 0 <= start < end):
+            raise ValueError(f"{source}: route {rid}: expected 0 <= start_s_m < end_s_m, got {start}, {end}")
+        return cls(d["id"], d["town"], d["tier"], tuple(edges), start, end, d["weather"], man)
 
 
 def manoeuvres(net_path: Path, edges: tuple[str, ...]) -> tuple[Manoeuvre, ...]:
@@ -126,8 +142,13 @@ def manoeuvres(net_path: Path, edges: tuple[str, ...]) -> tuple[Manoeuvre, ...]:
     return tuple(filled)
 
 
-def _chain(rng: random.Random, net_path: Path, pool, target_m: float) -> tuple[str, ...] | None:
-    """Edges through random waypoints until the route is at least ``target_m`` long (no U-turns)."""
+def _chain(rng: random.Random, net_path: Path, pool, target_m: float,
+           ends: dict[str, tuple[str, str]] | None = None) -> tuple[str, ...] | None:
+    """Edges through random waypoints until the route is at least ``target_m`` long (no U-turns).
+
+    A U-turn is the edge ``"{b}_{a}"`` after ``"{a}_{b}"`` (our towns' ids); with ``ends`` (edge id ->
+    (from node, to node), for maps of any naming) also any edge back to the node it came from.
+    """
     lengths = {e.id: e.length_m for e in pool}
     a = rng.choice(pool)
     edges: list[str] = [a.id]
@@ -140,7 +161,8 @@ def _chain(rng: random.Random, net_path: Path, pool, target_m: float) -> tuple[s
         if not found or len(found[0]) < 2:
             continue
         nxt = list(found[0][1:])
-        if set(nxt) & set(edges) or _reverse(edges[-1]) == nxt[0]:
+        here, there = (ends.get(edges[-1]), ends.get(nxt[0])) if ends else (None, None)
+        if set(nxt) & set(edges) or _reverse(edges[-1]) == nxt[0] or (here and there and here == there[::-1]):
             continue  # no loops, no U-turns
         edges += nxt
         length += found[1] - lengths.get(found[0][0], 0.0)  # the path repeats the edge we are on
@@ -157,14 +179,16 @@ def generate(town: str, tier: str, count: int, seed: int, weathers: tuple[str, .
     """``count`` routes of ``tier`` in ``town``, each with real manoeuvres, drawn from ``seed``."""
     lo, hi = TIERS[tier]
     files = resolve_net(town)
-    rng = random.Random(f"{seed}:{town}:{tier}")
-    pool = [e for e in edge_infos(files.net) if e.driving_lanes > 0 and e.length_m > 20 and e.kind != "roundabout"]
+    rng = random.Random(f"{seed}:{map_label(town)}:{tier}")  # a map file: by its name, wherever it lies
+    infos = edge_infos(files.net)
+    pool = [e for e in infos if e.driving_lanes > 0 and e.length_m > 20 and e.kind != "roundabout"]
+    ends = None if town in TOWN_NAMES else {e.id: (e.src, e.dst) for e in infos}  # own maps: any edge naming
     routes: list[Route] = []
     tries = 0
     while len(routes) < count and tries < 400:
         tries += 1
         target = rng.uniform(lo, hi)
-        edges = _chain(rng, files.net, pool, target + 40.0)
+        edges = _chain(rng, files.net, pool, target + 40.0, ends)
         if edges is None:
             continue
         try:
@@ -186,7 +210,7 @@ def generate(town: str, tier: str, count: int, seed: int, weathers: tuple[str, .
         real = [m for m in mans if m.option != "LANEFOLLOW" and m.start_s_m >= start]
         if not real:
             continue  # every route carries at least one junction or lane change
-        rid = f"{prefix}{town}_{tier}_{len(routes):02d}"
+        rid = f"{prefix}{map_label(town)}_{tier}_{len(routes):02d}"  # a map file: its safe name, never its path
         routes.append(Route(rid, town, tier, edges, round(start, 2), round(end, 2), rng.choice(weathers), mans))
     if len(routes) < count:
         raise RuntimeError(f"could only make {len(routes)} of {count} {tier} routes in {town}")
@@ -228,20 +252,49 @@ def save_routes(routes: list[Route], path: Path) -> Path:
     return path
 
 
+MAX_ROUTE_FILE_BYTES = 64 << 20
+
+
 def load_routes(path: Path) -> list[Route]:
+    """Routes from a JSON file (read as bytes, decoded as UTF-8); ValueError naming the file otherwise."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder, expected a route file (JSON)")
     try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: not a readable route file ({exc})") from None
+        with path.open("rb") as fh:
+            raw = fh.read(MAX_ROUTE_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ValueError(f"{path}: not a readable route file ({exc.strerror or exc})") from None
+    if len(raw) > MAX_ROUTE_FILE_BYTES:
+        raise ValueError(f"{path}: a route file of at most {MAX_ROUTE_FILE_BYTES >> 20} MiB expected")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a route file: expected UTF-8 JSON, got byte 0x{raw[exc.start]:02x} at "
+                         f"offset {exc.start}") from None
+    if not text.strip():
+        raise ValueError(f"{path}: an empty file, expected a JSON list of routes")
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not a route file: invalid JSON ({exc})") from None
+    except RecursionError:
+        raise ValueError(f"{path}: not a route file: JSON nested too deep") from None
     if not isinstance(data, list):
-        raise ValueError(f"{path}: expected a JSON list of routes")
+        raise ValueError(f"{path}: expected a JSON list of routes, got {type(data).__name__}")
     routes = [Route.from_dict(d, str(path)) for d in data]
+    seen = set()
     for r in routes:
         if r.tier not in TIERS:
             raise ValueError(f"{path}: route {r.id}: tier must be one of {list(TIERS)}")
         if r.weather not in WEATHERS:
             raise ValueError(f"{path}: route {r.id}: unknown weather {r.weather!r}")
+        if r.id in seen:
+            raise ValueError(f"{path}: route {r.id}: the id appears twice")
+        if not _SAFE_ID.fullmatch(r.id):
+            raise ValueError(f"{path}: route {r.id!r}: ids may hold letters, digits, '_', '-' and '.' only "
+                             "(they name output files)")
+        seen.add(r.id)
     return routes
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
+import reprlib
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -18,6 +20,68 @@ from pathlib import Path
 from sumo_scenarios.weather import WEATHERS
 
 VEHICLE_MIX_KEYS = ("car", "truck", "bus", "motorcycle", "bicycle")
+MAX_FILE_BYTES = 1 << 20  # a scenario file is a few hundred bytes; more than 1 MiB is not one
+MAX_NESTING = 32  # arrays / inline tables inside each other (tomllib recurses per level)
+EGO_MAX_SPEED_MPS = 35.0  # sumo_scenarios.ego.EgoParams.max_speed_mps
+EXPERT_SPEED_MPS = 6.5  # the expert's cruising speed: events it cannot reach in time get a warning
+VEHICLE_SPACING_M = 15.0  # at most one background vehicle per 15 m of driving lane (half a jam)
+PEDESTRIAN_SPACING_M = 5.0  # at most one pedestrian per 5 m of sidewalk
+MAX_DENSITY_PER_KM = 1000.0 / VEHICLE_SPACING_M
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxstring, _REPR.maxother, _REPR.maxlist, _REPR.maxdict = 2, 80, 80, 6, 6
+
+
+@dataclass(frozen=True)
+class Range:
+    """A closed or half-open interval of allowed values, written as in the README: [0, 35], (0, 3600]."""
+
+    lo: float
+    hi: float
+    lo_open: bool = False
+    integer: bool = False
+
+    def __contains__(self, v) -> bool:
+        return (v > self.lo if self.lo_open else v >= self.lo) and v <= self.hi
+
+    def text(self, unit: str = "") -> str:
+        fmt = lambda x: f"{x:g}" if not float(x).is_integer() else f"{int(x)}"  # noqa: E731
+        kind = "an integer" if self.integer else "a number"
+        return f"{kind} in {'(' if self.lo_open else '['}{fmt(self.lo)}, {fmt(self.hi)}]" + (f" {unit}" if unit else "")
+
+
+# Every numeric field's range before any network is known (the README's table is this one); the network
+# narrows some of them further (capacity, lengths), see check_network.
+LIMITS: dict[str, tuple[Range, str]] = {
+    "seed": (Range(0, 2**31 - 1, integer=True), ""),
+    "duration_s": (Range(0, 3600, lo_open=True), "s"),
+    "ego.min_route_m": (Range(0, 20000, lo_open=True), "m"),
+    "ego.start_speed_mps": (Range(0, EGO_MAX_SPEED_MPS), "m/s"),
+    "traffic.vehicles": (Range(0, 2000, integer=True), ""),
+    "traffic.density_per_km": (Range(0, round(MAX_DENSITY_PER_KM, 1)), "per lane-km"),
+    "pedestrians.count": (Range(0, 2000, integer=True), ""),
+    "pedestrians.jaywalkers": (Range(0, 200, integer=True), ""),
+    "sudden_crossing.pos_m": (Range(0, 20000), "m"),
+    "sudden_crossing.trigger_distance_m": (Range(0, 100, lo_open=True), "m"),
+    "sudden_crossing.speed_mps": (Range(0, 12, lo_open=True), "m/s"),
+    "red_light_runner.trigger_distance_m": (Range(0, 200, lo_open=True), "m"),
+    "red_light_runner.speed_mps": (Range(0, 25, lo_open=True), "m/s"),
+    "leader_brake.gap_m": (Range(0, 200, lo_open=True), "m"),
+    "leader_brake.trigger_time_s": (Range(0, 3600), "s"),
+    "leader_brake.decel_mps2": (Range(0, 9, lo_open=True), "m/s^2"),
+    "blocked_lane.pos_m": (Range(0, 20000), "m"),
+    "blocked_lane.lane": (Range(-1, 15, integer=True), ""),
+    "cut_in.pos_m": (Range(0, 20000), "m"),
+    "cut_in.ahead_m": (Range(0, 50, lo_open=True), "m"),
+}
+PEDESTRIAN_MAX_SPEED_MPS = 6.0  # a running pedestrian; cyclists may go up to the range's 12 m/s
+
+
+def _short(value: object) -> str:
+    try:
+        return _REPR.repr(value)
+    except RecursionError:  # pragma: no cover - reprlib bounds the depth
+        return f"<{type(value).__name__}>"
 
 
 class ScenarioError(ValueError):
@@ -25,8 +89,18 @@ class ScenarioError(ValueError):
 
     def __init__(self, source: str, field: str, expected: str, got: object = dataclasses.MISSING):
         self.source, self.field, self.expected = source, field, expected
-        tail = "" if got is dataclasses.MISSING else f", got {got!r}"
+        tail = "" if got is dataclasses.MISSING else f", got {_short(got)}"
         super().__init__(f"{source}: field '{field}': expected {expected}{tail}")
+
+
+def _in_range(obj, section: str, *names) -> dict[str, str]:
+    """{field: expectation} for each of ``names`` outside its LIMITS range."""
+    bad = {}
+    for n in names:
+        rng, unit = LIMITS[f"{section}.{n}"]
+        if getattr(obj, n) not in rng:
+            bad[n] = rng.text(unit)
+    return bad
 
 
 # ------------------------------------------------------------------ sections
@@ -37,8 +111,7 @@ class EgoSpec:
     start_speed_mps: float = 0.0
 
     def check(self) -> dict[str, str]:
-        return {"min_route_m": "a positive number"} if self.min_route_m <= 0 else (
-            {"start_speed_mps": "a speed >= 0"} if self.start_speed_mps < 0 else {})
+        return _in_range(self, "ego", "min_route_m", "start_speed_mps")
 
 
 @dataclass(frozen=True)
@@ -49,11 +122,7 @@ class TrafficSpec:
                                                               "motorcycle": 0.03, "bicycle": 0.04})
 
     def check(self) -> dict[str, str]:
-        bad = {}
-        if self.vehicles < 0:
-            bad["vehicles"] = "a count >= 0"
-        if self.density_per_km < 0:
-            bad["density_per_km"] = "a density >= 0"
+        bad = _in_range(self, "traffic", "vehicles", "density_per_km")
         unknown = [k for k in self.mix if k not in VEHICLE_MIX_KEYS]
         if unknown:
             bad[f"mix.{unknown[0]}"] = f"one of {', '.join(VEHICLE_MIX_KEYS)}"
@@ -68,7 +137,7 @@ class PedestrianSpec:
     jaywalkers: int = 0  # pedestrians crossing mid-block at random times during the run
 
     def check(self) -> dict[str, str]:
-        return {k: "a count >= 0" for k in ("count", "jaywalkers") if getattr(self, k) < 0}
+        return _in_range(self, "pedestrians", "count", "jaywalkers")
 
 
 # ------------------------------------------------------------------ events
@@ -84,10 +153,12 @@ class SuddenCrossing:
     kind: typing.ClassVar[str] = "sudden_crossing"
 
     def check(self) -> dict[str, str]:
-        bad = _positive(self, "trigger_distance_m", "speed_mps")
         if self.actor not in ("pedestrian", "cyclist"):
-            bad["actor"] = "'pedestrian' or 'cyclist'"
-        return bad | _nonneg(self, "pos_m")
+            return {"actor": "'pedestrian' or 'cyclist'"}
+        bad = _in_range(self, self.kind, "pos_m", "trigger_distance_m", "speed_mps")
+        if "speed_mps" not in bad and self.actor == "pedestrian" and self.speed_mps > PEDESTRIAN_MAX_SPEED_MPS:
+            bad["speed_mps"] = f"a pedestrian's speed in (0, {PEDESTRIAN_MAX_SPEED_MPS:g}] m/s"
+        return bad
 
 
 @dataclass(frozen=True)
@@ -100,7 +171,7 @@ class RedLightRunner:
     kind: typing.ClassVar[str] = "red_light_runner"
 
     def check(self) -> dict[str, str]:
-        return _positive(self, "trigger_distance_m", "speed_mps")
+        return _in_range(self, self.kind, "trigger_distance_m", "speed_mps")
 
 
 @dataclass(frozen=True)
@@ -113,20 +184,24 @@ class LeaderBrake:
     kind: typing.ClassVar[str] = "leader_brake"
 
     def check(self) -> dict[str, str]:
-        return _positive(self, "gap_m", "decel_mps2") | _nonneg(self, "trigger_time_s")
+        return _in_range(self, self.kind, "gap_m", "trigger_time_s", "decel_mps2")
 
 
 @dataclass(frozen=True)
 class BlockedLane:
-    """A broken-down vehicle stands on ``edge`` lane ``lane`` at ``pos_m`` for the whole run."""
+    """A broken-down vehicle stands on ``edge`` lane ``lane`` at ``pos_m`` for the whole run.
+
+    ``lane`` is a SUMO lane index (0 = rightmost, which may be a sidewalk) of a driving lane;
+    -1 (the default) is the rightmost driving lane, resolved against the network on loading.
+    """
 
     edge: str
     pos_m: float
-    lane: int = 0
+    lane: int = -1
     kind: typing.ClassVar[str] = "blocked_lane"
 
     def check(self) -> dict[str, str]:
-        return _nonneg(self, "pos_m", "lane")
+        return _in_range(self, self.kind, "pos_m", "lane")
 
 
 @dataclass(frozen=True)
@@ -139,19 +214,11 @@ class CutIn:
     kind: typing.ClassVar[str] = "cut_in"
 
     def check(self) -> dict[str, str]:
-        return _positive(self, "ahead_m") | _nonneg(self, "pos_m")
+        return _in_range(self, self.kind, "pos_m", "ahead_m")
 
 
 EVENT_KINDS = {c.kind: c for c in (SuddenCrossing, RedLightRunner, LeaderBrake, BlockedLane, CutIn)}
 Event = SuddenCrossing | RedLightRunner | LeaderBrake | BlockedLane | CutIn
-
-
-def _positive(obj, *names) -> dict[str, str]:
-    return {n: "a positive number" for n in names if getattr(obj, n) <= 0}
-
-
-def _nonneg(obj, *names) -> dict[str, str]:
-    return {n: "a number >= 0" for n in names if getattr(obj, n) < 0}
 
 
 @dataclass(frozen=True)
@@ -167,6 +234,7 @@ class Scenario:
     pedestrians: PedestrianSpec = PedestrianSpec()
     events: tuple[Event, ...] = ()
     source: str = "<scenario>"  # where it was loaded from, for error messages
+    warnings: tuple[str, ...] = field(default=(), compare=False)  # from the network check: may not happen
 
     @property
     def map_ref(self) -> str:
@@ -280,10 +348,11 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(source, "town", f"one of {', '.join(TOWN_NAMES)}", scalars["town"])
     if "net" in scalars and not scalars["net"].endswith((".net.xml", ".xodr")):
         raise ScenarioError(source, "net", "a path ending in .net.xml or .xodr", scalars["net"])
-    if "duration_s" in scalars and not scalars["duration_s"] > 0:
-        raise ScenarioError(source, "duration_s", "a positive duration in seconds", scalars["duration_s"])
-    if "seed" in scalars and not 0 <= scalars["seed"] < 2**31:
-        raise ScenarioError(source, "seed", "an integer in [0, 2**31)", scalars["seed"])
+    for key in ("duration_s", "seed"):
+        rng, unit = LIMITS[key]
+        if key in scalars and scalars[key] not in rng:
+            raise ScenarioError(source, key, ("a positive duration: " if key == "duration_s" else "") + rng.text(unit),
+                                scalars[key])
     if "weather" in scalars and scalars["weather"] not in WEATHERS:
         raise ScenarioError(source, "weather", f"one of {', '.join(WEATHERS)}", scalars["weather"])
     events = data.get("events", [])
@@ -299,9 +368,9 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
 
 
 def check_against_net(sc: Scenario, edges: dict) -> None:
-    """Raise if the scenario names what the network does not have.
+    """Raise if the scenario names what the network does not have (edges, positions, lanes, lights).
 
-    ``edges`` maps edge id -> :class:`towns.netfile.EdgeInfo`.
+    ``edges`` maps edge id -> :class:`towns.netfile.EdgeInfo`. :func:`check_network` does this and more.
     """
     for i, e in enumerate(sc.ego.route):
         if e not in edges:
@@ -315,11 +384,19 @@ def check_against_net(sc: Scenario, edges: dict) -> None:
             raise ScenarioError(sc.source, f"{where}.edge", "an edge id of the network", edge)
         info = edges[edge]
         pos = getattr(ev, "pos_m", None)
-        if isinstance(ev, (SuddenCrossing, BlockedLane, CutIn)) and pos > info.length_m:
+        if isinstance(ev, (SuddenCrossing, BlockedLane)) and pos > info.length_m:
             raise ScenarioError(sc.source, f"{where}.pos_m", f"a position on {edge} (0 to {info.length_m:.1f} m)", pos)
-        if isinstance(ev, BlockedLane) and ev.lane not in info.driving_lane_indices:
-            raise ScenarioError(sc.source, f"{where}.lane",
-                                f"a driving lane of {edge}: one of {list(info.driving_lane_indices)}", ev.lane)
+        if isinstance(ev, SuddenCrossing) and ev.actor == "pedestrian" and not info.has_sidewalk:
+            raise ScenarioError(sc.source, f"{where}.edge", "an edge with a sidewalk (the pedestrian starts on it)",
+                                edge)
+        if isinstance(ev, SuddenCrossing) and ev.actor == "cyclist" and not info.allows_bicycle:
+            raise ScenarioError(sc.source, f"{where}.edge", "an edge that allows bicycles (the cyclist starts on it)",
+                                edge)
+        if isinstance(ev, BlockedLane) and ev.lane != -1 and ev.lane not in info.driving_lane_indices:
+            raise ScenarioError(sc.source, f"{where}.lane", f"-1 (the rightmost driving lane) or a driving lane of "
+                                f"{edge}: one of {list(info.driving_lane_indices)}", ev.lane)
+        if isinstance(ev, BlockedLane) and not info.driving_lane_indices:
+            raise ScenarioError(sc.source, f"{where}.edge", "an edge with a driving lane", edge)
         if isinstance(ev, RedLightRunner) and not info.ends_at_signal:
             raise ScenarioError(sc.source, f"{where}.edge", "an edge that ends at a traffic light", edge)
         if isinstance(ev, CutIn):
@@ -327,40 +404,241 @@ def check_against_net(sc: Scenario, edges: dict) -> None:
                 raise ScenarioError(sc.source, f"{where}.edge", "an edge with at least two driving lanes", edge)
             if sc.ego.route and edge not in sc.ego.route:
                 raise ScenarioError(sc.source, f"{where}.edge", "an edge of ego.route", edge)
+            room = info.length_m - ev.ahead_m - 10.0  # the cutting car must appear 10 m before the edge ends
+            if pos > room:
+                raise ScenarioError(sc.source, f"{where}.pos_m", f"a position in [0, {max(room, 0.0):.1f}] m on {edge} "
+                                    f"(its length {info.length_m:.1f} m less ahead_m and 10 m)", pos)
+
+
+def check_network(sc: Scenario, net_path: Path) -> Scenario:
+    """Check ``sc`` against its network; the scenario back with defaults resolved and warnings attached.
+
+    Errors: what :func:`check_against_net` finds; counts beyond what the network holds (one vehicle per
+    15 m of driving lane, one pedestrian per 5 m of sidewalk, none without sidewalks); a route shorter
+    than ``min_route_m`` or than a leader's gap; events the ego can never trigger (off its route, a
+    trigger time after the end, a point it cannot reach at its top speed within the duration).
+    Warnings (returned in ``Scenario.warnings``, printed by ``langauto scenario check``): what depends on
+    how the ego drives or on traffic (reaching an event later than the expert's 6.5 m/s allows, a leader
+    that may leave the route before it brakes, jaywalkers in a run too short for them).
+    """
+    import numpy as np
+
+    from towns import netfile
+
+    src = sc.source
+    infos = {e.id: e for e in netfile.edge_infos(net_path)}
+    check_against_net(sc, infos)
+    if sc.ego.route:
+        gap = netfile.first_gap(net_path, sc.ego.route)
+        if gap is not None:
+            raise ScenarioError(src, f"ego.route[{gap + 1}]", f"an edge a car can reach from {sc.ego.route[gap]!r}",
+                                sc.ego.route[gap + 1])
+    warnings: list[str] = []
+    lane_m = netfile.net_stats(net_path).lane_km * 1000.0
+    capacity = int(lane_m / VEHICLE_SPACING_M)
+    wanted = int(round(sc.traffic.density_per_km * lane_m / 1000.0)) if sc.traffic.density_per_km > 0 \
+        else sc.traffic.vehicles
+    if wanted > capacity:
+        key = "traffic.density_per_km" if sc.traffic.density_per_km > 0 else "traffic.vehicles"
+        got = sc.traffic.density_per_km if sc.traffic.density_per_km > 0 else sc.traffic.vehicles
+        limit = (f"a density in [0, {capacity / max(lane_m / 1000.0, 1e-9):.1f}] per lane-km" if key.endswith("km")
+                 else f"an integer in [0, {capacity}]")
+        raise ScenarioError(src, key, f"{limit} (one vehicle per {VEHICLE_SPACING_M:g} m of the network's "
+                            f"{lane_m / 1000.0:.1f} lane-km)", got)
+    sidewalk_m = sum(e.length_m for e in infos.values() if e.has_sidewalk and e.length_m > 10)
+    ped_capacity = int(sidewalk_m / PEDESTRIAN_SPACING_M)
+    for key, n in (("count", sc.pedestrians.count), ("jaywalkers", sc.pedestrians.jaywalkers)):
+        if n > 0 and sidewalk_m == 0:
+            raise ScenarioError(src, f"pedestrians.{key}", "0 on a network without sidewalks (pedestrians walk on "
+                                "sidewalks; convert OpenDRIVE maps with langauto, which guesses them)", n)
+        if n > ped_capacity:
+            raise ScenarioError(src, f"pedestrians.{key}", f"an integer in [0, {ped_capacity}] (one pedestrian per "
+                                f"{PEDESTRIAN_SPACING_M:g} m of the network's {sidewalk_m / 1000.0:.1f} km of sidewalk)", n)
+    if sc.pedestrians.jaywalkers and sc.duration_s < 3.0:
+        warnings.append(f"{src}: field 'pedestrians.jaywalkers': jaywalkers start 2-3 s into the run; "
+                        f"a {sc.duration_s:g} s run may end before any does")
+    if wanted > 0 and not any(e.driving_lanes > 0 and e.length_m > 15 for e in infos.values()):
+        warnings.append(f"{src}: field 'traffic': the network has no driving edge longer than 15 m: no traffic")
+
+    # the ego's route: the file's, or the one the World draws from the seed
+    route = sc.ego.route
+    if not route:
+        route, length = netfile.seeded_route(net_path, sc.seed, sc.ego.min_route_m)
+        if length < sc.ego.min_route_m:
+            raise ScenarioError(src, "ego.min_route_m", f"a length in (0, {length:.0f}] m (the longest route "
+                                f"found in this network from seed {sc.seed})", sc.ego.min_route_m)
+    try:
+        plan = netfile.plan_route(net_path, route)
+    except ValueError as exc:
+        raise ScenarioError(src, "ego.route", "a route whose lanes connect", str(exc)) from None
+    xy = np.asarray(plan.xy)  # (K, 2) centreline, world frame
+    s_m = np.asarray(plan.s_m)  # (K,)
+    route_m = float(s_m[-1])
+
+    def reach(i: int, kind: str, px: float, py: float, radius: float) -> float | None:
+        """Route metres where the ego first comes within ``radius`` of (px, py); an error if it never does."""
+        d = np.hypot(xy[:, 0] - px, xy[:, 1] - py)
+        inside = np.nonzero(d <= radius)[0]
+        if not len(inside):
+            raise ScenarioError(src, f"events[{i}].trigger_distance_m", f"a distance the ego comes within on its "
+                                f"route (the {kind} is {d.min():.0f} m from it at the closest)", radius)
+        return float(s_m[inside[0]])
+
+    def in_time(i: int, field_: str, at_m: float, got: float) -> None:
+        if at_m / EGO_MAX_SPEED_MPS > sc.duration_s:
+            raise ScenarioError(src, field_, f"a point the ego can reach within duration_s = {sc.duration_s:g} s "
+                                f"(it is {at_m:.0f} m along the route: {at_m / EGO_MAX_SPEED_MPS:.0f} s at the "
+                                f"ego's top speed)", got)
+        if at_m / EXPERT_SPEED_MPS > sc.duration_s:
+            warnings.append(f"{src}: field '{field_}': the ego reaches it {at_m:.0f} m along its route, after "
+                            f"{at_m / EXPERT_SPEED_MPS:.0f} s at {EXPERT_SPEED_MPS:g} m/s; the run lasts "
+                            f"{sc.duration_s:g} s, so it may not fire")
+
+    events = list(sc.events)
+    for i, ev in enumerate(events):
+        where = f"events[{i}]"
+        if isinstance(ev, BlockedLane) and ev.lane == -1:
+            events[i] = dataclasses.replace(ev, lane=min(infos[ev.edge].driving_lane_indices))
+        elif isinstance(ev, SuddenCrossing):
+            px, py, _ = netfile.point_on_edge(net_path, ev.edge, ev.pos_m)
+            in_time(i, f"{where}.pos_m", reach(i, "crossing point", px, py, ev.trigger_distance_m), ev.pos_m)
+        elif isinstance(ev, RedLightRunner):
+            jx, jy = netfile.end_node_xy(net_path, ev.edge)
+            in_time(i, f"{where}.trigger_distance_m", reach(i, "runner's junction", jx, jy, ev.trigger_distance_m),
+                    ev.trigger_distance_m)
+        elif isinstance(ev, LeaderBrake):
+            need = ev.gap_m + 4.9 + 1.0  # the leader's rear at gap_m ahead of the ego's front (EgoParams length)
+            if need > route_m:
+                raise ScenarioError(src, f"{where}.gap_m", f"a gap in (0, {max(route_m - 5.9, 0.0):.0f}] m (the "
+                                    f"ego's route is {route_m:.0f} m long)", ev.gap_m)
+            if ev.trigger_time_s >= sc.duration_s:
+                raise ScenarioError(src, f"{where}.trigger_time_s", f"a time in [0, {sc.duration_s:g}) s (before "
+                                    f"the run ends: duration_s = {sc.duration_s:g})", ev.trigger_time_s)
+            left = route_m - need
+            if ev.trigger_time_s * 8.0 > left:  # the leader drives at up to 8 m/s (events.py)
+                warnings.append(f"{src}: field '{where}.trigger_time_s': the leader (up to 8 m/s) may reach the end "
+                                f"of the route ({left:.0f} m ahead of it) before it brakes at {ev.trigger_time_s:g} s")
+        elif isinstance(ev, CutIn):
+            if ev.edge not in route:
+                raise ScenarioError(src, f"{where}.edge", "an edge of the ego's route (seeded from 'seed' when "
+                                    "ego.route is not given)", ev.edge)
+            k = route.index(ev.edge)
+            start = next(st.start_s_m for st in plan.steps if st.edge_id == ev.edge)
+            in_time(i, f"{where}.pos_m", start + ev.pos_m if k else ev.pos_m, ev.pos_m)
+    out = sc.replace(events=tuple(events), warnings=tuple(warnings))
+    return out
+
+
+MAX_FILE_TEXT = f"a scenario file of at most {MAX_FILE_BYTES >> 20} MiB"
+
+
+def read_text_file(path: Path, source: str, limit: int = MAX_FILE_BYTES) -> str:
+    """A file's text: read as bytes (at most ``limit``), decoded as UTF-8; ScenarioError otherwise."""
+    path = Path(path)
+    if path.is_dir():
+        raise ScenarioError(source, "<file>", "a TOML file, not a folder")
+    try:
+        with path.open("rb") as fh:
+            data = fh.read(limit + 1)
+    except OSError as exc:
+        raise ScenarioError(source, "<file>", "a readable TOML file", exc.strerror or str(exc)) from None
+    if len(data) > limit:
+        raise ScenarioError(source, "<file>", MAX_FILE_TEXT, f"{path.stat().st_size} bytes")
+    return decode_text(data, source)
+
+
+def decode_text(data: bytes, source: str) -> str:
+    if b"\0" in data:
+        raise ScenarioError(source, "<file>", "a TOML text file", "binary data (NUL bytes)")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(source, "<file>", "UTF-8 text (TOML files are UTF-8; re-save it as UTF-8)",
+                            f"byte 0x{data[exc.start]:02x} at offset {exc.start}") from None
+
+
+_TOKENS = re.compile("#[^\n]*|\"\"\"|'''|[\"'\\[\\]{}]")
+
+
+def nesting_depth(text: str) -> int:
+    """The deepest nesting of arrays and inline tables in TOML ``text`` (strings and comments skipped)."""
+    brackets = text.count("[") + text.count("{")
+    if brackets <= MAX_NESTING:
+        return brackets  # an upper bound that is already small enough
+    depth = best = 0
+    i = 0
+    while True:
+        m = _TOKENS.search(text, i)
+        if m is None:
+            return best
+        tok, i = m.group(), m.end()
+        if tok[0] == "#":
+            continue
+        if tok[0] in "\"'":
+            end = _string_end(text, i, tok)
+            if end < 0:
+                return best  # unterminated: tomllib reports it
+            i = end
+        elif tok in "[{":
+            depth += 1
+            best = max(best, depth)
+        else:
+            depth = max(depth - 1, 0)
+
+
+def _string_end(text: str, i: int, quote: str) -> int:
+    """Index just past the string that opened with ``quote`` before ``i`` (-1 if it does not close)."""
+    while True:
+        j = text.find(quote, i)
+        nl = text.find("\n", i) if len(quote) == 1 else -1
+        if j < 0 or 0 <= nl < j:
+            return -1
+        if quote[0] == '"':  # a basic string: the quote may be escaped by an odd run of backslashes
+            k = j
+            while k > i and text[k - 1] == "\\":
+                k -= 1
+            if (j - k) % 2:
+                i = j + 1
+                continue
+        return j + len(quote)
 
 
 def load_scenario(path: str | Path, check_net: bool = True) -> Scenario:
     """Read, validate and (by default) check a scenario against its network, building the town if needed."""
     path = Path(path)
     source = str(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ScenarioError(source, "<file>", "a readable TOML file", str(exc)) from None
-    sc = loads_scenario(text, source)
+    sc = loads_scenario(read_text_file(path, source), source)
     if sc.net and not Path(sc.net).is_absolute():
         sc = sc.replace(net=str((path.parent / sc.net).resolve()))
     if check_net:
         from towns import BuildError, resolve_net
-        from towns.netfile import edge_infos, first_gap
 
         try:
             files = resolve_net(sc.map_ref)
-            infos = {e.id: e for e in edge_infos(files.net)}
-        except (BuildError, Exception) as exc:  # a file sumolib cannot read is as bad as a missing one
-            raise ScenarioError(source, "net" if sc.net else "town", "a network that loads",
-                                f"{type(exc).__name__}: {exc}") from None
-        check_against_net(sc, infos)
-        gap = first_gap(files.net, sc.ego.route) if sc.ego.route else None
-        if gap is not None:
-            raise ScenarioError(source, f"ego.route[{gap + 1}]",
-                                f"an edge a car can reach from {sc.ego.route[gap]!r}", sc.ego.route[gap + 1])
+            from towns.netfile import read_net
+
+            read_net(files.net)
+        except BuildError as exc:  # a file that is not a network, or one netconvert cannot convert
+            raise ScenarioError(source, "net" if sc.net else "town", "a network that loads", str(exc)) from None
+        sc = check_network(sc, files.net)
     return sc
 
 
-def loads_scenario(text: str, source: str = "<scenario>") -> Scenario:
+def loads_scenario(text: str | bytes, source: str = "<scenario>") -> Scenario:
+    """Parse and validate scenario TOML (``bytes`` are decoded as UTF-8); no network lookups."""
+    if isinstance(text, (bytes, bytearray)):
+        if len(text) > MAX_FILE_BYTES:
+            raise ScenarioError(source, "<file>", MAX_FILE_TEXT, f"{len(text)} bytes")
+        text = decode_text(bytes(text), source)
+    if len(text) > MAX_FILE_BYTES:
+        raise ScenarioError(source, "<file>", MAX_FILE_TEXT, f"{len(text)} characters")
+    depth = nesting_depth(text)
+    if depth > MAX_NESTING:
+        raise ScenarioError(source, "<syntax>", f"arrays and inline tables nested at most {MAX_NESTING} deep", depth)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(source, "<syntax>", "valid TOML", str(exc)) from None
+    except RecursionError:  # pragma: no cover - nesting_depth bounds it
+        raise ScenarioError(source, "<syntax>", f"nesting at most {MAX_NESTING} deep") from None
     return parse_scenario(data, source)

@@ -113,17 +113,94 @@ def compile_spec(spec: NetSpec, out_dir: Path | None = None) -> TownFiles:
     return TownFiles(spec.name, out_dir / net.name, out_dir / polyf.name)
 
 
+OPENDRIVE_OPTIONS = (  # a converted map gets what our towns have: sidewalks, crossings, walking areas, 40 s lights
+    "--offset.disable-normalization", "true",
+    "--sidewalks.guess", "true",
+    "--sidewalks.guess.min-speed", "0",  # every urban road: netconvert's default (5.8 m/s) leaves slow streets bare
+    "--sidewalks.guess.max-speed", "19.5",  # not on highways (70 km/h and above)
+    "--default.sidewalk-width", "2.0",
+    "--crossings.guess", "true",
+    "--walkingareas", "true",
+    "--tls.default-type", "static",
+    "--tls.rebuild", "true",
+    "--tls.cycle.time", "40",
+    "--no-turnarounds.except-deadend", "true",
+    "--no-warnings", "true",
+)
+SNIFF_BYTES = 1 << 16  # how much of a map file is read to tell what it is
+_ROOT = re.compile(rb"<\s*([A-Za-z_][\w.:-]*)")
+
+
+def map_name(path: Path) -> str:
+    """A file-name-safe name for a map: its file name without .net.xml/.xodr, other characters as '_'."""
+    name = Path(path).name
+    for suffix in (".net.xml", ".xodr"):
+        if name.endswith(suffix):
+            name = name[: -len(suffix)]
+    safe = re.sub(r"[^A-Za-z0-9_-]+", "_", name).strip("_")
+    return safe or "map"
+
+
+def check_map_file(path: Path, kind: str) -> Path:
+    """Raise BuildError unless ``path`` is a readable file whose XML root is ``net`` (kind 'sumo', with a
+    ``<location>``) or ``OpenDRIVE`` (kind 'opendrive'): a wrong file fails here, not deep in sumolib."""
+    path = Path(path)
+    what = "SUMO network (.net.xml)" if kind == "sumo" else "OpenDRIVE map (.xodr)"
+    if not path.exists():
+        raise BuildError(f"{path}: no such {'network' if kind == 'sumo' else 'OpenDRIVE'} file")
+    if not path.is_file():
+        raise BuildError(f"{path}: is a folder, not a {what}")
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(SNIFF_BYTES)
+    except OSError as exc:
+        raise BuildError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    body = re.sub(rb"<\?.*?\?>|<!--.*?-->|<!DOCTYPE[^>]*>", b"", head, flags=re.S).lstrip(b"\xef\xbb\xbf \t\r\n")
+    m = _ROOT.match(body)
+    root = m.group(1).decode("ascii", "replace") if m else None
+    want = "net" if kind == "sumo" else "OpenDRIVE"
+    if root != want:
+        found = f"<{root}>" if root else ("no XML" if b"\0" not in head else "binary data")
+        raise BuildError(f"{path}: not a {what}: expected the root element <{want}>, found {found}")
+    if kind == "sumo" and b"<location" not in head:
+        raise BuildError(f"{path}: not a SUMO network (.net.xml): no <location> element (write it with netconvert)")
+    return path
+
+
 def convert_opendrive(xodr: Path, out_dir: Path | None = None) -> Path:
-    """Convert an OpenDRIVE map with netconvert (cached by the file's content)."""
-    xodr = Path(xodr)
-    if not xodr.exists():
-        raise BuildError(f"{xodr}: no such OpenDRIVE file")
-    key = hashlib.sha256(xodr.read_bytes()).hexdigest()[:16]
-    target_dir = Path(out_dir) if out_dir else cache_dir() / "opendrive" / f"{xodr.stem}-{key}"
-    target = target_dir / f"{xodr.stem}.net.xml"
+    """Convert an OpenDRIVE map with netconvert (cached by the file's content and the options).
+
+    The map gets guessed sidewalks, crossings and walking areas and rebuilt 40 s light programs
+    (:data:`OPENDRIVE_OPTIONS`). The conversion runs in a temporary folder renamed into the cache when
+    it succeeds, so a failed one leaves nothing; ``out_dir`` gets a copy named after the map.
+    """
+    xodr = check_map_file(Path(xodr), "opendrive")
+    name = map_name(xodr)
+    import sumo
+
+    data = xodr.read_bytes()
+    key = hashlib.sha256(b"\0".join([data, " ".join(OPENDRIVE_OPTIONS).encode(),
+                                      getattr(sumo, "__version__", "1.28").encode()])).hexdigest()[:16]
+    cached = cache_dir() / "opendrive" / f"{name}-{key}"
+    target = cached / f"{name}.net.xml"
     if not target.exists():
-        target_dir.mkdir(parents=True, exist_ok=True)
-        run_tool("netconvert", ["--opendrive-files", str(xodr.resolve()), "--output-file", str(target),
-                                "--offset.disable-normalization", "true", "--no-warnings", "true"], target_dir)
-        strip_header(target)
-    return target
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        tmpd = Path(tempfile.mkdtemp(dir=cached.parent, prefix=f".{name}-"))
+        try:
+            (tmpd / "map.xodr").write_bytes(data)
+            run_tool("netconvert", ["--opendrive-files", "map.xodr", "--output-file", f"{name}.net.xml",
+                                    *OPENDRIVE_OPTIONS], tmpd)
+            (tmpd / "map.xodr").unlink()
+            strip_header(tmpd / f"{name}.net.xml")
+            os.replace(tmpd, cached)
+        except OSError:
+            if not target.exists():
+                raise
+        finally:
+            shutil.rmtree(tmpd, ignore_errors=True)
+    if out_dir is None:
+        return target
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(target, out_dir / target.name)  # always the current map's conversion, never a stale file
+    return out_dir / target.name

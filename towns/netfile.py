@@ -16,13 +16,28 @@ from pathlib import Path
 def _read(path: str, mtime: float):
     import sumolib
 
-    return sumolib.net.readNet(path, withInternal=True, withPedestrianConnections=True)
+    from towns.compile import BuildError, check_map_file
+
+    check_map_file(Path(path), "sumo")
+    try:
+        return sumolib.net.readNet(path, withInternal=True, withPedestrianConnections=True)
+    except Exception as exc:  # sumolib raises whatever its SAX handlers hit (KeyError, IndexError, ...)
+        raise BuildError(f"{path}: not a readable SUMO network ({type(exc).__name__}: {exc})") from None
 
 
 def read_net(path: Path):
-    """A sumolib Net (cached per path and modification time). Stays inside ``towns``."""
+    """A sumolib Net (cached per path and modification time). Stays inside ``towns``.
+
+    A file that is not a SUMO network, or one sumolib cannot read, raises :class:`towns.BuildError`.
+    """
+    from towns.compile import BuildError
+
     path = Path(path)
-    return _read(str(path.resolve()), path.stat().st_mtime)
+    try:
+        mtime = path.stat().st_mtime
+    except OSError:
+        raise BuildError(f"{path}: no such network file") from None
+    return _read(str(path.resolve()), mtime)
 
 
 @dataclass(frozen=True)
@@ -400,3 +415,38 @@ def directions_from(path: Path, edge_id: str, vclass: str = "passenger") -> set[
     e = read_net(path).getEdge(edge_id)
     return {c.getDirection() for conns in e.getOutgoing().values() for c in conns
             if c.getFromLane().allows(vclass) and c.getToLane().allows(vclass)}
+
+
+def seeded_route(path: Path, seed: int, min_route_m: float, tries: int = 200) -> tuple[tuple[str, ...], float]:
+    """The ego route a scenario without ``ego.route`` gets: edges and length (m).
+
+    Random pairs of driving edges (longer than 30 m) from the stream ``"{seed}:ego_route"``, joined by
+    their shortest path; the first at least ``min_route_m`` long, else the longest of ``tries`` draws
+    (the same draw as ``sumo_scenarios.sim.World``). ((), 0.0) when the network has no such route.
+    """
+    import random
+
+    rng = random.Random(f"{seed}:ego_route")
+    pool = [e for e in edge_infos(path) if e.driving_lanes > 0 and e.length_m > 30]
+    best: tuple[tuple[str, ...], float] = ((), 0.0)
+    if not pool:
+        return best
+    for _ in range(tries):
+        a, b = rng.choice(pool), rng.choice(pool)
+        found = shortest_path(path, a.id, b.id)
+        if found and found[1] >= min_route_m:
+            return found
+        if found and found[1] > best[1]:
+            best = found
+    return best
+
+
+def point_on_edge(path: Path, edge_id: str, pos_m: float) -> tuple[float, float, float]:
+    """(x, y, yaw) at ``pos_m`` along lane 0 of ``edge_id`` (world frame, metres, radians)."""
+    return point_on(read_net(path).getEdge(edge_id).getLanes()[0].getShape(), pos_m)
+
+
+def end_node_xy(path: Path, edge_id: str) -> tuple[float, float]:
+    """Position of the junction an edge ends at (world frame, metres)."""
+    x, y = read_net(path).getEdge(edge_id).getToNode().getCoord()[:2]
+    return float(x), float(y)

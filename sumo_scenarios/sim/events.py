@@ -112,13 +112,18 @@ class _BlockedLane(_Event):
     def setup(self, world: World) -> None:
         sp: BlockedLane = self.spec
         aid = f"blocker{self.index}"
+        lane = sp.lane
+        if lane < 0:  # -1: the rightmost driving lane (a scenario built without load_scenario's resolution)
+            lane = next(k for k in range(libsumo.edge.getLaneNumber(sp.edge))
+                        if "passenger" in libsumo.lane.getAllowed(f"{sp.edge}_{k}")
+                        or not libsumo.lane.getAllowed(f"{sp.edge}_{k}"))
         libsumo.route.add(f"r_{aid}", [sp.edge])
         libsumo.vehicle.add(aid, f"r_{aid}", typeID="scripted_car", depart="now", departPos=f"{sp.pos_m:.1f}",
-                            departLane=str(sp.lane), departSpeed="0")
+                            departLane=str(lane), departSpeed="0")
         libsumo.vehicle.setSpeedMode(aid, 0)
         libsumo.vehicle.setLaneChangeMode(aid, 0)
         libsumo.vehicle.setSpeed(aid, 0.0)
-        x, y, _ = point_on(libsumo.lane.getShape(f"{sp.edge}_{sp.lane}"), sp.pos_m)
+        x, y, _ = point_on(libsumo.lane.getShape(f"{sp.edge}_{lane}"), sp.pos_m)
         world.fire(sp.kind, self.index, aid, x, y)
 
 

@@ -67,7 +67,8 @@ def test_render_writes_a_contact_sheet(tmp_path, capsys):
 def test_render_town_must_match_scenario(library, tmp_path, capsys):
     assert cli(["render", "--town", "Town05", "--scenario", str(library / "leader_brake.toml"),
                 "--out", str(tmp_path / "x.png")]) == 2
-    assert "'town'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--town Town05" in err and err.count("error:") == 1
 
 
 @pytest.mark.render
@@ -77,7 +78,8 @@ def test_demo_record_writes_a_verified_rrd(tmp_path, library):
 
     rrd = tmp_path / "demo.rrd"
     sc = tmp_path / "short.toml"
-    sc.write_text((library / "leader_brake.toml").read_text().replace("duration_s = 40.0", "duration_s = 1.0"))
+    sc.write_text((library / "leader_brake.toml").read_text().replace("duration_s = 40.0", "duration_s = 1.0")
+                  .replace("trigger_time_s = 8.0", "trigger_time_s = 0.5"))
     assert cli(["demo", "--scenario", str(sc), "--record", str(rrd)]) == 0
     exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     out = subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True, text=True)

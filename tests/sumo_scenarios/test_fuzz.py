@@ -49,3 +49,56 @@ def test_any_edit_of_a_good_file_gets_an_answer(pos, cut, insert):
 
 def test_good_file_parses_as_toml():
     assert tomllib.loads(GOOD)["town"] == "Town01"
+
+
+# ------------------------------------------------------------------ byte level: what a file on disk can hold
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(st.binary(max_size=300))
+def test_any_bytes_get_an_answer(data):
+    _answers(loads_scenario, data, "bytes.toml")
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(st.integers(0, len(GOOD)), st.binary(min_size=1, max_size=8))
+def test_good_file_with_bytes_spliced_in_gets_an_answer(pos, blob):
+    raw = GOOD.encode()
+    _answers(loads_scenario, raw[:pos] + blob + raw[pos:], "spliced.toml")
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(st.sampled_from(["latin-1", "utf-16", "utf-16-le", "utf-32", "cp1252", "shift_jis"]),
+       st.text(alphabet="éüßøñçÆ日本", min_size=1, max_size=5))
+def test_wrong_encodings_get_a_clear_error(encoding, word):
+    data = (GOOD + f'name = "{word}"\n').encode(encoding, errors="replace")
+    _answers(loads_scenario, data, "encoded.toml")
+
+
+@settings(max_examples=80, deadline=None, derandomize=True)
+@given(st.integers(1, 20000), st.sampled_from(["[", "{a = ", "[{a = "]), st.booleans())
+def test_deep_nesting_gets_an_answer_not_a_recursion_error(depth, opener, closed):
+    closer = {"[": "]", "{a = ": "}", "[{a = ": "}]"}[opener]
+    text = "town = " + opener * depth + "1" + (closer * depth if closed else "") + "\n"
+    _answers(loads_scenario, text, "deep.toml")
+
+
+def test_huge_file_is_refused_before_parsing(tmp_path):
+    from sumo_scenarios.scenario import load_scenario
+
+    path = tmp_path / "huge.toml"
+    path.write_bytes(b'town = "Town01"\n' + b"#" * (3 << 20))
+    try:
+        load_scenario(path, check_net=False)
+    except ScenarioError as exc:
+        assert exc.field == "<file>" and "at most 1 MiB" in str(exc)
+    else:
+        raise AssertionError("a 3 MiB scenario file was accepted")
+
+
+@settings(max_examples=100, deadline=None, derandomize=True)
+@given(st.binary(max_size=200))
+def test_any_file_on_disk_gets_an_answer(tmp_path_factory, data):
+    from sumo_scenarios.scenario import load_scenario
+
+    path = tmp_path_factory.mktemp("f") / "x.toml"
+    path.write_bytes(data)
+    _answers(load_scenario, path, False)

@@ -37,7 +37,7 @@ BROKEN = {
     "negative_duration": ('town = "Town01"\nduration_s = -5\n', "duration_s", "positive duration"),
     "duration_string": ('town = "Town01"\nduration_s = "60"\n', "duration_s", "a finite number"),
     "unknown_weather": ('town = "Town01"\nweather = "Sunny"\n', "weather", "one of ClearNoon"),
-    "negative_vehicles": ('town = "Town01"\n[traffic]\nvehicles = -1\n', "traffic.vehicles", ">= 0"),
+    "negative_vehicles": ('town = "Town01"\n[traffic]\nvehicles = -1\n', "traffic.vehicles", "an integer in [0, 2000]"),
     "mix_unknown_class": ('town = "Town01"\n[traffic]\nmix = { tank = 1.0 }\n', "traffic.mix.tank", "one of car"),
     "mix_not_numbers": ('town = "Town01"\n[traffic]\nmix = { car = "a" }\n', "traffic.mix.car", "a finite number"),
     "mix_zero": ('town = "Town01"\n[traffic]\nmix = { car = 0.0 }\n', "traffic.mix", "positive sum"),
@@ -53,7 +53,7 @@ BROKEN = {
     "event_bad_actor": ('town = "Town01"\n[[events]]\nkind = "sudden_crossing"\nedge = "c00_b1"\npos_m = 3\n'
                         'actor = "horse"\n', "events[0].actor", "'pedestrian' or 'cyclist'"),
     "event_negative": ('town = "Town01"\n[[events]]\nkind = "leader_brake"\ngap_m = -3\n', "events[0].gap_m",
-                       "positive"),
+                       "a number in (0, 200] m"),
     "second_event_bad": ('town = "Town01"\n[[events]]\nkind = "leader_brake"\n[[events]]\nkind = "cut_in"\n',
                          "events[1].edge", "required"),
     "toml_syntax": ('town = "Town01\n', "<syntax>", "valid TOML"),
@@ -132,3 +132,106 @@ def test_relative_net_path_is_resolved_against_the_file(tmp_path):
     (tmp_path / "s.toml").write_text('net = "maps/x.net.xml"\n')
     sc = load_scenario(tmp_path / "s.toml", check_net=False)
     assert sc.net == str((tmp_path / "maps" / "x.net.xml").resolve())
+
+
+# ------------------------------------------------------------------ limits, events that cannot fire, defaults
+# (file text, field, phrase): outside the documented range, before any network is read
+OUT_OF_RANGE = {
+    "vehicles_huge": ('town = "Town01"\n[traffic]\nvehicles = 1000000000000\n', "traffic.vehicles", "[0, 2000]"),
+    "pedestrians_huge": ('town = "Town01"\n[pedestrians]\ncount = 1000000000\n', "pedestrians.count", "[0, 2000]"),
+    "density_huge": ('town = "Town01"\n[traffic]\ndensity_per_km = 1e6\n', "traffic.density_per_km", "per lane-km"),
+    "start_speed_huge": ('town = "Town01"\n[ego]\nstart_speed_mps = 1e6\n', "ego.start_speed_mps", "[0, 35] m/s"),
+    "duration_huge": ('town = "Town01"\nduration_s = 1e12\n', "duration_s", "(0, 3600] s"),
+    "min_route_huge": ('town = "Town01"\n[ego]\nmin_route_m = 1e9\n', "ego.min_route_m", "(0, 20000] m"),
+    "gap_huge": ('town = "Town01"\n[[events]]\nkind = "leader_brake"\ngap_m = 100000\n', "events[0].gap_m", "(0, 200]"),
+    "walker_too_fast": ('town = "Town01"\n[[events]]\nkind = "sudden_crossing"\nedge = "b1_b2"\npos_m = 3\n'
+                        'speed_mps = 9\n', "events[0].speed_mps", "pedestrian's speed"),
+    "decel_huge": ('town = "Town01"\n[[events]]\nkind = "leader_brake"\ndecel_mps2 = 50\n', "events[0].decel_mps2",
+                   "(0, 9]"),
+    "lane_negative": ('town = "Town01"\n[[events]]\nkind = "blocked_lane"\nedge = "b1_b2"\npos_m = 3\nlane = -2\n',
+                      "events[0].lane", "[-1, 15]"),
+    "seed_negative": ('town = "Town01"\nseed = -1\n', "seed", "[0, 2147483647]"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(OUT_OF_RANGE))
+def test_out_of_range_names_field_value_and_range(case):
+    text, field, phrase = OUT_OF_RANGE[case]
+    with pytest.raises(ScenarioError) as info:
+        loads_scenario(text, f"{case}.toml")
+    assert info.value.field == field and phrase in str(info.value), str(info.value)
+    assert "got " in str(info.value)
+
+
+def test_limits_cover_every_numeric_field():
+    import dataclasses as dc
+    import typing
+
+    from sumo_scenarios.scenario import EVENT_KINDS, LIMITS, EgoSpec, PedestrianSpec, TrafficSpec
+
+    want = {"seed", "duration_s"}
+    for section, cls in (("ego", EgoSpec), ("traffic", TrafficSpec), ("pedestrians", PedestrianSpec),
+                         *EVENT_KINDS.items()):
+        hints = typing.get_type_hints(cls)
+        want |= {f"{section}.{f.name}" for f in dc.fields(cls) if hints[f.name] in (int, float)}
+    assert want == set(LIMITS)
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize("text,field,phrase", [
+    (GOOD.replace("vehicles = 10", "vehicles = 1500"), "traffic.vehicles", "lane-km"),
+    ('town = "Town01"\n[ego]\nmin_route_m = 15000\n', "ego.min_route_m", "longest route"),
+    (GOOD.replace("pos_m = 40", "pos_m = 40\ntrigger_distance_m = 5").replace('"b1_b2"\npos', '"m3_m4"\npos'),
+     "events[0].trigger_distance_m", "comes within"),
+    (GOOD + '[[events]]\nkind = "leader_brake"\ntrigger_time_s = 30\n', "events[1].trigger_time_s", "before the run"),
+    ('town = "Town01"\n[ego]\nroute = ["b2_bw"]\n[[events]]\nkind = "leader_brake"\ngap_m = 90\n', "events[0].gap_m",
+     "route is"),
+    ('town = "Town05"\nduration_s = 30\n[ego]\nroute = ["g01_g11", "g11_g21", "g21_g31"]\n[[events]]\n'
+     'kind = "cut_in"\nedge = "g11_g21"\npos_m = 200\n', "events[0].pos_m", "less ahead_m"),
+    ('town = "Town05"\nduration_s = 1\n[ego]\nroute = ["g01_g11", "g11_g21", "g21_g31"]\n[[events]]\n'
+     'kind = "red_light_runner"\nedge = "g12_g11"\ntrigger_distance_m = 45\n[[events]]\nkind = "cut_in"\n'
+     'edge = "g21_g31"\n', "events[1].pos_m", "top speed"),
+])
+def test_what_can_never_happen_is_an_error(text, field, phrase, tmp_path):
+    """Counts beyond what the network holds, routes it cannot give, events the ego can never trigger."""
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert info.value.field == field, str(info.value)
+    assert phrase is None or phrase in str(info.value), str(info.value)
+
+
+@pytest.mark.sumo
+def test_what_depends_on_driving_is_a_warning(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text(GOOD.replace("duration_s = 30", "duration_s = 10"))
+    sc = load_scenario(path)
+    assert any("may not fire" in w and "events[0].pos_m" in w for w in sc.warnings), sc.warnings
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize("town", ["Town01", "Town02", "Town03", "Town04", "Town05", "Town06", "Town07", "Town10"])
+def test_blocked_lane_default_lane_is_valid_in_every_town(town, tmp_path):
+    from towns import resolve_net
+    from towns.netfile import edge_infos
+
+    edge = next(e for e in edge_infos(resolve_net(town).net) if e.driving_lanes and e.length_m > 30)
+    path = tmp_path / "s.toml"
+    path.write_text(f'town = "{town}"\n[ego]\nroute = ["{edge.id}"]\n[[events]]\nkind = "blocked_lane"\n'
+                    f'edge = "{edge.id}"\npos_m = 10\n[[events]]\nkind = "leader_brake"\ngap_m = 5\n'
+                    f'trigger_time_s = 1\n')
+    sc = load_scenario(path)
+    assert sc.events[0].lane == min(edge.driving_lane_indices)
+
+
+@pytest.mark.sumo
+def test_no_pedestrians_on_a_net_without_sidewalks(tmp_path):
+    from towns.compile import run_tool
+
+    run_tool("netgenerate", ["--grid", "--grid.number", "3", "--grid.length", "100", "--output-file", "g.net.xml"],
+             tmp_path)
+    (tmp_path / "s.toml").write_text('net = "g.net.xml"\n[pedestrians]\ncount = 20\n')
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(tmp_path / "s.toml")
+    assert info.value.field == "pedestrians.count" and "without sidewalks" in str(info.value)

@@ -1,0 +1,51 @@
+"""BEVDriver as a benchmark agent, at the ``sensors`` access level.
+
+Each step: the cameras and LiDAR of the Observation go through the dataset contract's
+``live_frame`` (the same JPEG q90 / float16 round trip as the recorded training data) and
+``frame_inputs``; the model encodes the new frame, reads the instruction with its history of up to
+40 frames and predicts five waypoints (ego frame, 0.5 s apart) and P(instruction done); LMDrive's
+two PID controllers (``langauto.control.WaypointController``) turn the waypoints into a control.
+Nothing else reaches it: no route, no labels, no world state.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "tiny"
+
+
+class BEVDriverAgent:
+    name = "bevdriver"
+    access = "sensors"
+    needs_sensors = True
+
+    def __init__(self, checkpoint: str | None = None, threads: int = 1):
+        import torch
+
+        # one thread on purpose: with a second process busy beside it, OpenMP spin-waiting made a
+        # ResNet-18 over four cameras 20x slower at 2 threads than at 1 (measured)
+        torch.set_num_threads(max(1, int(threads)))
+        from bevdriver.checkpoint import load_checkpoint
+        from langauto.control import PIDConfig, WaypointController
+
+        folder = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+        self.model, meta = load_checkpoint(folder)
+        self.lidar_points = int(meta.get("lidar_points", 4096))
+        self.controller = WaypointController(PIDConfig.from_dict(meta.get("pid", {})))
+        self.last_waypoints = None  # (5, 2) ego frame, for whoever draws them
+        self.last_p_done = 0.0
+
+    def reset(self, info) -> None:
+        self.model.new_episode()
+        self.controller.reset()
+
+    def act(self, obs):
+        from bevdriver.data import frame_inputs
+        from langauto.dataset import live_frame
+
+        x = frame_inputs(live_frame(obs.cameras, obs.lidar), self.lidar_points)
+        cams = x["rgb"].permute(0, 2, 3, 1)  # (4, 3, H, W) -> (4, H, W, 3) uint8
+        wp, p_done = self.model.step(cams, x["lidar"], obs.speed_mps, obs.instruction)
+        self.last_waypoints, self.last_p_done = wp, p_done
+        return self.controller.step(wp, obs.speed_mps)

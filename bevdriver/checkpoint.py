@@ -1,0 +1,95 @@
+"""A BEVDriver checkpoint folder: what is needed to drive, and nothing an installed package has.
+
+```
+DIR/config.json     {"model": BEVDriverConfig.to_dict(), "lidar_points": P, "pid": PIDConfig fields}
+DIR/weights.pt      float16 state dict of the tensors that differ from a fresh build of the config
+DIR/llm/            the LLM's base weights (float16) as a local Hugging Face folder, when it is small
+                    (ours); a large one (a 7B folder) is referenced by its absolute path
+```
+
+A fresh build is deterministic (``BEVDriverConfig.seed``; the Q-Former's text side from the
+MiniLM wheel; the LLM from ``llm.path``), so a tensor equal to its fresh value is not stored: the
+package (or the seed) gives it back at load. Half precision on disk; float32 in memory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import torch
+
+from bevdriver.config import BEVDriverConfig
+from langauto.control import PIDConfig
+
+DEFAULT_LIDAR_POINTS = 4096
+
+
+def _build(cfg: BEVDriverConfig):
+    from bevdriver.model import BEVDriver
+
+    return BEVDriver(cfg)
+
+
+def save_checkpoint(model, folder: str | Path, lidar_points: int = DEFAULT_LIDAR_POINTS,
+                    pid: PIDConfig = PIDConfig(), extra: dict | None = None) -> Path:
+    """Write ``model`` as a checkpoint folder; returns the folder."""
+    from bevdriver.llm import save_llm
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg = model.cfg
+    if _small_llm(cfg):  # our own (small) LLM: its base weights go into the folder, the config points there
+        save_llm(model.llm, model.tokenizer, folder / "llm", half=True)
+        cfg = dataclasses.replace(cfg, llm=dataclasses.replace(cfg.llm, path="llm"))
+    elif not Path(cfg.llm.path).is_absolute():
+        cfg = dataclasses.replace(cfg, llm=dataclasses.replace(cfg.llm, path=str(Path(cfg.llm.path).resolve())))
+    fresh = _build(_resolved(cfg, folder)).state_dict()
+    changed = {k: _stored(v) for k, v in model.state_dict().items() if k not in fresh or not _same(v, fresh[k])}
+    torch.save(changed, folder / "weights.pt")
+    meta = {"model": cfg.to_dict(), "lidar_points": lidar_points, "pid": dataclasses.asdict(pid), **(extra or {})}
+    (folder / "config.json").write_text(json.dumps(meta, indent=1))
+    return folder
+
+
+def _small_llm(cfg: BEVDriverConfig, limit_bytes: int = 200 << 20) -> bool:
+    """Whether the LLM travels inside the checkpoint: built by our code, or a folder under ``limit_bytes``
+    (a 7B folder is referenced by its absolute path instead)."""
+    if cfg.llm.path is None:
+        return True
+    return sum(f.stat().st_size for f in Path(cfg.llm.path).rglob("*") if f.is_file()) < limit_bytes
+
+
+def _stored(v: torch.Tensor) -> torch.Tensor:
+    return v.detach().cpu().to(torch.float16 if v.is_floating_point() else v.dtype)
+
+
+def _same(v: torch.Tensor, fresh: torch.Tensor) -> bool:
+    """Loading without storing ``v`` gives it back: it equals the fresh value, or rounds to it in float16."""
+    v, fresh = v.detach().cpu(), fresh.detach().cpu()
+    return torch.equal(v, fresh) or (v.is_floating_point() and torch.equal(_stored(v).to(fresh.dtype), fresh))
+
+
+def _resolved(cfg: BEVDriverConfig, folder: Path) -> BEVDriverConfig:
+    """The config with a relative ``llm.path`` made absolute (relative to the checkpoint folder)."""
+    if cfg.llm.path and not Path(cfg.llm.path).is_absolute():
+        return dataclasses.replace(cfg, llm=dataclasses.replace(cfg.llm, path=str(folder / cfg.llm.path)))
+    return cfg
+
+
+def load_checkpoint(folder: str | Path):
+    """(model in eval mode, meta dict) from a checkpoint folder."""
+    folder = Path(folder)
+    if not (folder / "config.json").exists() or not (folder / "weights.pt").exists():
+        raise FileNotFoundError(f"{folder}: not a BEVDriver checkpoint (config.json and weights.pt expected)")
+    meta = json.loads((folder / "config.json").read_text())
+    cfg = _resolved(BEVDriverConfig.from_dict(meta["model"]), folder)
+    model = _build(cfg)
+    state = torch.load(folder / "weights.pt", map_location="cpu", weights_only=True)
+    own = model.state_dict()
+    unknown = sorted(set(state) - set(own))
+    if unknown:
+        raise ValueError(f"{folder}/weights.pt: tensors the model does not have: {', '.join(unknown[:5])}")
+    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=False)
+    return model.eval(), meta

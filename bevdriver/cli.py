@@ -1,0 +1,64 @@
+"""``bevdriver``: build the tiny LLM, train the three stages, evaluate open loop.
+
+```
+bevdriver build-llm OUT                     the tiny Llama + BPE tokenizer as a local HF folder
+bevdriver train-encoder --data D --out RUN  stage 1 (bevdriver.train encoder)
+bevdriver train --data D --init CKPT --out RUN [--end-to-end]   stage 2 (or the stage-3 ablation)
+bevdriver eval-open-loop --checkpoint CKPT --data VAL          ADE / FDE / completion accuracy
+```
+Every training option of :class:`bevdriver.train.TrainConfig` is a flag (``--steps``, ``--batch-size`` ...).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "train-encoder":
+        from bevdriver.train import main as train_main
+
+        return train_main(["encoder", *argv[1:]])
+    if argv and argv[0] == "train":
+        from bevdriver.train import main as train_main
+
+        rest = [a for a in argv[1:] if a != "--end-to-end"]
+        return train_main(["end_to_end" if "--end-to-end" in argv else "pipeline", *rest])
+    if argv and argv[0] == "build-llm":
+        from bevdriver.llm import main as llm_main
+
+        llm_main(argv[1:])
+        return 0
+    p = argparse.ArgumentParser(prog="bevdriver", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    for name, text in (("build-llm", "the tiny LLM as a local HF folder"), ("train-encoder", "stage 1"),
+                       ("train", "stage 2 (--end-to-end: the stage-3 ablation)")):
+        sub.add_parser(name, help=text, add_help=False)
+    ev = sub.add_parser("eval-open-loop", help="ADE/FDE of the waypoints and completion accuracy on a dataset",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ev.add_argument("--checkpoint", required=True)
+    ev.add_argument("--data", required=True, help="a dataset folder (the validation split)")
+    ev.add_argument("--history", type=int, default=16)
+    ev.add_argument("--max-windows", type=int, help="evaluate only this many windows")
+    ev.add_argument("--out", help="also write the figures as JSON here")
+    a = p.parse_args(argv)
+    from bevdriver.evaluate import eval_open_loop, write_report
+
+    try:
+        result = eval_open_loop(a.checkpoint, a.data, a.history, max_windows=a.max_windows)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(result, indent=1))
+    if a.out:
+        write_report(result, Path(a.out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

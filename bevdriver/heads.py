@@ -1,0 +1,47 @@
+"""The driving heads on the LLM's hidden state: GRU waypoints and the instruction-completion flag.
+
+Waypoints are five ego-frame positions (x forward, y left, metres) 0.5 s apart, predicted
+autoregressively as in InterFuser / LMDrive: the GRU's initial state comes from the LLM feature
+(and the ego speed, so a frozen encoder need not carry it), each step takes the previous waypoint
+as input and outputs the displacement to the next one, starting from the origin.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+
+SPEED_SCALE_MPS = 10.0  # speeds are divided by this before entering the head
+
+
+class WaypointGRU(nn.Module):
+    def __init__(self, in_dim: int, hidden: int = 64, waypoints: int = 5):
+        super().__init__()
+        self.waypoints = waypoints
+        self.init = nn.Linear(in_dim + 1, hidden)
+        self.gru = nn.GRUCell(2, hidden)
+        self.delta = nn.Linear(hidden, 2)
+
+    def forward(self, feat: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
+        """feat (N, D), speed (N,) m/s -> waypoints (N, K, 2) ego frame, metres."""
+        feat = feat.float()
+        h = torch.tanh(self.init(torch.cat([feat, speed[:, None].float() / SPEED_SCALE_MPS], dim=-1)))  # (N, H)
+        wp = feat.new_zeros(feat.shape[0], 2)  # (N, 2) the ego at t = 0
+        out = []
+        for _ in range(self.waypoints):
+            h = self.gru(wp, h)  # (N, H)
+            wp = wp + self.delta(h)  # (N, 2)
+            out.append(wp)
+        return torch.stack(out, dim=1)  # (N, K, 2)
+
+
+class CompletionHead(nn.Module):
+    """2-layer MLP: logits (not done, done) for "the current instruction is completed"."""
+
+    def __init__(self, in_dim: int, hidden: int = 64):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, 2))
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        """feat (N, D) -> logits (N, 2)."""
+        return self.mlp(feat.float())

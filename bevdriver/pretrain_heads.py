@@ -1,0 +1,132 @@
+"""The BEV encoder's pre-training heads and losses (dropped at inference).
+
+- detection: InterFuser's 20 x 20 x 7 grid (labels.py layout: row 0 farthest ahead, column 0
+  farthest left; channels occupancy, dx, dy, yaw, length, width, speed), each BEV token decoding its
+  (20/G) x (20/G) block of cells. L1 loss: occupancy (after a sigmoid) over all cells, the other six
+  channels only where the target cell is occupied.
+- traffic light: CE over ``LIGHT_CLASSES`` (red, yellow, green, none-or-off) from the light token.
+- front-view semantic segmentation: a PSP head (pyramid pooling at 1, 2, 3, 6) over the front
+  camera's stride-8 backbone map joined with the encoder's front-camera tokens; focal loss with the
+  paper's alpha 0.9 / gamma 5 plus CE weighted per class by ENet's 1 / ln(1.02 + frequency) over the
+  batch's labels; logits are upsampled to the label size.
+- temporal contrastive (SupCon form) on the frame token: frames of one episode at most 10 frames
+  apart are positives, more than 50 apart (or from another episode) negatives, the rest ignored.
+
+Total = 0.3 det + 0.6 seg + 0.1 light + 0.2 contrastive (``PretrainConfig``; ``use_light_loss``
+False drops the light term, the paper's end-to-end ablation).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from bevdriver.config import LIGHT_CLASSES, NUM_SEMANTIC_CLASSES, EncoderConfig, PretrainConfig
+
+DET_GRID, DET_CHANNELS = 20, 7
+
+
+class PSPHead(nn.Module):
+    """Pyramid Scene Parsing head: pooled context at several scales, merged with the input map."""
+
+    def __init__(self, cin: int, hidden: int, classes: int, bins: tuple[int, ...] = (1, 2, 3, 6)):
+        super().__init__()
+        branch = max(8, cin // len(bins))
+        # no BatchNorm on the pooled branches: a 1 x 1 map with batch 1 has no statistics
+        self.stages = nn.ModuleList(nn.Sequential(nn.AdaptiveAvgPool2d(b), nn.Conv2d(cin, branch, 1), nn.ReLU())
+                                    for b in bins)
+        self.project = nn.Sequential(nn.Conv2d(cin + len(bins) * branch, hidden, 3, padding=1, bias=False),
+                                     nn.BatchNorm2d(hidden), nn.ReLU(), nn.Dropout2d(0.1))
+        self.classify = nn.Conv2d(hidden, classes, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h, w = x.shape[-2:]
+        pooled = [F.interpolate(s(x), size=(h, w), mode="bilinear", align_corners=False) for s in self.stages]
+        y = self.project(torch.cat([x, *pooled], dim=1))  # (B, hidden, h, w)
+        return self.classify(y)  # (B, classes, h, w)
+
+
+class PretrainHeads(nn.Module):
+    def __init__(self, enc: EncoderConfig, cfg: PretrainConfig, front_channels: int):
+        super().__init__()
+        self.enc, self.cfg = enc, cfg
+        d, self.block = enc.d_model, DET_GRID // enc.bev_grid
+        self.detection = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, self.block ** 2 * DET_CHANNELS))
+        self.light = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, len(LIGHT_CLASSES)))
+        self.segmentation = PSPHead(front_channels + d, cfg.seg_hidden, NUM_SEMANTIC_CLASSES)
+        self.contrast = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, cfg.contrast_dim))
+
+    def forward(self, tokens: torch.Tensor, aux: dict) -> dict:
+        """tokens (B, G*G + 2, d) and ``aux`` from ``BEVEncoder(..., return_aux=True)`` ->
+        detection (B, 20, 20, 7), light_logits (B, 4), seg_logits (B, 23, h/8, w/8), embedding (B, e)."""
+        b, g, s = tokens.shape[0], self.enc.bev_grid, self.block
+        grid = self.detection(tokens[:, :g * g])  # (B, G*G, s*s*7)
+        det = grid.view(b, g, g, s, s, DET_CHANNELS).permute(0, 1, 3, 2, 4, 5).reshape(b, DET_GRID, DET_GRID, -1)
+        det = torch.cat([torch.sigmoid(det[..., :1]), det[..., 1:]], dim=-1)  # (B, 20, 20, 7)
+        s8 = aux["front_s8"]  # (B, C8, h8, w8)
+        ctx = F.interpolate(aux["front_tokens"], size=s8.shape[-2:], mode="bilinear", align_corners=False)
+        seg = self.segmentation(torch.cat([s8, ctx], dim=1))  # (B, 23, h8, w8)
+        return {"detection": det, "light_logits": self.light(tokens[:, -2]), "seg_logits": seg,
+                "embedding": self.contrast(tokens[:, -1])}
+
+
+def detection_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """L1 on (B, 20, 20, 7): occupancy everywhere, box/speed channels where the target is occupied."""
+    occ = target[..., 0] > 0.5  # (B, 20, 20)
+    loss = (pred[..., 0] - target[..., 0]).abs().mean()
+    if occ.any():
+        loss = loss + (pred[..., 1:] - target[..., 1:]).abs()[occ].mean()
+    return loss
+
+
+def segmentation_loss(logits: torch.Tensor, labels: torch.Tensor, alpha: float, gamma: float) -> torch.Tensor:
+    """Focal + ENet-weighted CE. logits (B, C, h, w), labels (B, H, W) int class ids."""
+    logits = F.interpolate(logits, size=labels.shape[-2:], mode="bilinear", align_corners=False)  # (B, C, H, W)
+    labels = labels.long()
+    logp = F.log_softmax(logits, dim=1).gather(1, labels[:, None]).squeeze(1)  # (B, H, W)
+    focal = (-alpha * (1 - logp.exp()).pow(gamma) * logp).mean()
+    freq = torch.bincount(labels.flatten(), minlength=logits.shape[1]).float() / labels.numel()  # (C,)
+    weights = 1.0 / torch.log(1.02 + freq)  # (C,) ENet's class weighting
+    return focal + F.cross_entropy(logits, labels, weight=weights)
+
+
+def temporal_contrastive_loss(emb: torch.Tensor, episode: torch.Tensor, frame: torch.Tensor,
+                              pos_frames: int = 10, neg_frames: int = 50, temperature: float = 0.1) -> torch.Tensor:
+    """Supervised-contrastive loss over frame embeddings (N, e) with episode ids (N,) and frame indices (N,).
+    Zero (with a graph) when no frame has a positive."""
+    z = F.normalize(emb, dim=-1)  # (N, e)
+    sim = z @ z.T / temperature  # (N, N)
+    same = episode[:, None] == episode[None, :]  # (N, N)
+    gap = (frame[:, None] - frame[None, :]).abs()  # (N, N)
+    eye = torch.eye(len(z), dtype=torch.bool, device=z.device)
+    pos = same & (gap <= pos_frames) & ~eye  # (N, N)
+    neg = ~same | (gap > neg_frames)  # (N, N)
+    anchors = pos.any(1)  # (N,)
+    if not anchors.any():
+        return emb.sum() * 0.0
+    logits = sim.masked_fill(~(pos | neg), float("-inf"))  # (N, N) only positives and negatives compete
+    log_prob = logits - torch.logsumexp(logits, dim=1, keepdim=True)  # (N, N)
+    per_anchor = (log_prob.masked_fill(~pos, 0.0).sum(1) / pos.sum(1).clamp(min=1))  # (N,)
+    return -per_anchor[anchors].mean()
+
+
+def pretrain_loss(out: dict, targets: dict, cfg: PretrainConfig) -> tuple[torch.Tensor, dict]:
+    """targets: detection (B, 20, 20, 7) float, light (B,) long (LIGHT_CLASSES index), seg (B, H, W) long,
+    episode (B,) long and frame (B,) long (for the contrastive term). Returns (total, {name: value})."""
+    parts = {"detection": detection_loss(out["detection"], targets["detection"]),
+             "segmentation": segmentation_loss(out["seg_logits"], targets["seg"], cfg.focal_alpha, cfg.focal_gamma),
+             "contrastive": temporal_contrastive_loss(out["embedding"], targets["episode"], targets["frame"],
+                                                      cfg.contrast_pos_frames, cfg.contrast_neg_frames,
+                                                      cfg.contrast_temperature)}
+    total = cfg.w_detection * parts["detection"] + cfg.w_segmentation * parts["segmentation"]
+    total = total + cfg.w_contrastive * parts["contrastive"]
+    if cfg.use_light_loss:
+        parts["light"] = F.cross_entropy(out["light_logits"], targets["light"].long())
+        total = total + cfg.w_light * parts["light"]
+    return total, {k: float(v.detach()) for k, v in parts.items()}
+
+
+def light_index(state: str) -> int:
+    """A labels ``light_state`` ('red', 'yellow', 'green', 'off', 'none') -> its LIGHT_CLASSES index."""
+    return LIGHT_CLASSES.index(state) if state in LIGHT_CLASSES else LIGHT_CLASSES.index("none")

@@ -1,0 +1,430 @@
+"""BEVDriver's three training stages, on data written by ``langauto collect``.
+
+``python -m bevdriver.train encoder  --data D --out RUN``  stage 1: the BEV encoder with InterFuser's
+    detection grid, traffic-light state, front-view segmentation and the temporal contrastive loss
+    (AdamW, lr 5e-4, backbone lr 2e-4, weight decay 0.05: the paper's).
+``python -m bevdriver.train pipeline --data D --init RUN1/checkpoint --out RUN``  stage 2: the encoder
+    frozen, its BEV tokens cached once per frame; the Q-Former, projection, LoRA adapters and heads
+    trained on clips (AdamW wd 0.06, cosine 1e-4 -> 1e-5 after a warm-up from 1e-6; L1(waypoints) +
+    0.2 CE(completion) on every frame of a clip).
+``python -m bevdriver.train end_to_end --data D --init RUN1/checkpoint --out RUN``  stage 3, the
+    ablation: the encoder unfrozen and trained with the driving loss (no traffic-light loss).
+
+A run folder holds ``state.pt`` (everything to resume: weights, optimiser, schedule, step; written
+atomically every ``save_every`` steps, so a killed run continues where it was), ``train_log.jsonl``
+(one line per logged step), ``loss.png`` and, at the end, ``checkpoint/`` (bevdriver.checkpoint).
+Seeded and deterministic on CPU: the same data, config and seed give the same weights.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+STAGES = ("encoder", "pipeline", "end_to_end")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    stage: str = "pipeline"  # encoder | pipeline | end_to_end
+    preset: str = "tiny"  # the model preset when not starting from --init
+    llm_path: str = ""  # a local HF causal-LM folder for the LLM (not starting from --init); "": the preset's
+    steps: int = 1000
+    batch_size: int = 8
+    history: int = 16  # frames per training clip (<= the model's 40-frame history)
+    clip_stride: int = 8  # a training window ends every this many frames of a clip (and at its end)
+    lidar_points: int = 4096
+    qformer: str = "query"  # query: the Q-Former's query side trained, MiniLM's text side kept | all
+    lr: float = 1e-4  # pipeline; the encoder stage uses encoder_lr / backbone_lr
+    min_lr: float = 1e-5
+    warmup_lr: float = 1e-6
+    warmup_steps: int = 100  # the paper's 2000, scaled to the tiny recipe
+    weight_decay: float = 0.06
+    encoder_lr: float = 5e-4
+    backbone_lr: float = 2e-4
+    encoder_weight_decay: float = 0.05
+    grad_clip: float = 1.0
+    save_every: int = 100
+    log_every: int = 10
+    seed: int = 0
+    threads: int = 2  # torch threads for training (no other process competes with it)
+    workers: int = 1  # DataLoader processes
+
+    def __post_init__(self):
+        if self.stage not in STAGES:
+            raise ValueError(f"stage: expected one of {STAGES}, got {self.stage!r}")
+        for name in ("steps", "batch_size", "history", "clip_stride", "lidar_points", "save_every", "log_every",
+                     "threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.qformer not in ("query", "all"):
+            raise ValueError(f"qformer: expected query or all, got {self.qformer!r}")
+        if self.history > 40:
+            raise ValueError(f"history: expected <= 40 (the model's window), got {self.history}")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"TrainConfig: unknown key {unknown[0]!r} (expected one of {', '.join(sorted(names))})")
+        return cls(**d)
+
+
+# ------------------------------------------------------------------------------------------- data
+class WindowDataset(Dataset):
+    """Training windows over a dataset's clips: each ends every ``stride`` frames of a clip and at its
+    end, and holds up to ``history`` frames from the clip's start on (as the agent's history, which
+    starts afresh at each new instruction). Frames come as cached BEV tokens (``features``: episode
+    folder name -> (frames, S, d) float16 tensor and the frame steps) or, without, as sensor inputs."""
+
+    def __init__(self, root: Path, history: int, stride: int, lidar_points: int, features: dict | None = None):
+        from bevdriver import data as BD
+        from langauto import dataset as D
+
+        self.BD, self.D = BD, D
+        self.history, self.lidar_points, self.features = history, lidar_points, features
+        self.items: list[tuple[Path, dict, int]] = []
+        for ep_dir in BD._episodes(Path(root)):
+            for clip in json.loads((ep_dir / "clips.json").read_text())["clips"]:
+                ends = list(range(clip["start"] + stride - 1, clip["end"], stride)) + [clip["end"]]
+                for end in ends:
+                    if D.frame_dir(ep_dir, end).exists():
+                        self.items.append((ep_dir, clip, end))
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, i: int) -> dict:
+        ep_dir, clip, end = self.items[i]
+        D = self.D
+        steps = list(range(max(clip["start"], end - self.history + 1), end + 1))
+        n, t = len(steps), self.history
+        speed = torch.zeros(t)  # (T,)
+        waypoints = torch.zeros(t, len(D.WAYPOINT_STEPS), 2)  # (T, 5, 2)
+        wp_valid = torch.zeros(t, len(D.WAYPOINT_STEPS), dtype=torch.bool)  # (T, 5)
+        out: dict = {}
+        if self.features is not None:
+            feats, index = self.features[ep_dir.name]
+            rows = torch.tensor([index[s] for s in steps])
+            bev = feats[rows].float()  # (n, S, d)
+            out["bev"] = torch.cat([bev, bev.new_zeros(t - n, *bev.shape[1:])])  # (T, S, d)
+        for j, step in enumerate(steps):
+            folder = D.frame_dir(ep_dir, step)
+            if self.features is None:
+                x = self.BD.frame_inputs(D.read_frame(folder), self.lidar_points)
+                for k, v in x.items():
+                    out.setdefault(k, torch.zeros((t, *v.shape), dtype=v.dtype))[j] = v
+            meas = D.read_measurements(folder)
+            speed[j] = meas["speed"]
+            waypoints[j] = torch.from_numpy(D.waypoint_targets(meas["future_waypoints"]))
+            known = meas.get("future_known", D.FUTURE_STEPS)
+            wp_valid[j] = torch.tensor([k <= known for k in D.WAYPOINT_STEPS])
+        completed = torch.zeros(t, dtype=torch.long)  # (T,)
+        if end == clip["end"] and clip.get("completed", True):
+            completed[n - 1] = 1
+        valid = torch.arange(t) < n  # (T,)
+        return {**out, "speed": speed, "waypoints": waypoints, "waypoint_valid": wp_valid, "completed": completed,
+                "valid": valid, "instruction": clip["text"]}
+
+
+def order(n: int, batch_size: int, seed: int, step: int) -> list[int]:
+    """The sample indices of training step ``step``: epochs of seeded permutations, batches in turn."""
+    per_epoch = max(1, n // batch_size)
+    epoch, k = divmod(step, per_epoch)
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed * 100003 + epoch))
+    return perm[k * batch_size:(k + 1) * batch_size].tolist()
+
+
+def _collate(items: list[dict]) -> dict:
+    out = {}
+    for k in items[0]:
+        vals = [it[k] for it in items]
+        out[k] = torch.stack(vals) if isinstance(vals[0], torch.Tensor) else vals
+    return out
+
+
+class _Batches(torch.utils.data.Sampler):
+    def __init__(self, n: int, cfg: TrainConfig, start: int):
+        self.n, self.cfg, self.start = n, cfg, start
+
+    def __iter__(self):
+        for step in range(self.start, self.cfg.steps):
+            yield order(self.n, self.cfg.batch_size, self.cfg.seed, step)
+
+    def __len__(self) -> int:
+        return self.cfg.steps - self.start
+
+
+# ------------------------------------------------------------------------------------- features
+def encoder_hash(model) -> str:
+    h = hashlib.sha256()
+    for k, v in sorted(model.encoder.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().float().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+@torch.no_grad()
+def cache_features(model, root: Path, cache: Path, lidar_points: int, progress: bool = True) -> dict:
+    """Every frame's BEV tokens from the frozen encoder, one float16 file per episode under
+    ``cache/<encoder hash>/`` (computed once; a changed encoder gets a new folder)."""
+    from bevdriver import data as BD
+    from langauto import dataset as D
+
+    folder = Path(cache) / encoder_hash(model)
+    folder.mkdir(parents=True, exist_ok=True)
+    model.encoder.eval()
+    out = {}
+    episodes = BD._episodes(Path(root))
+    bar = _bar(len(episodes), "caching BEV features", progress)
+    for ep_dir in episodes:
+        f = folder / f"{ep_dir.name}.pt"
+        if not f.exists():
+            steps = sorted(int(p.name) for p in (ep_dir / D.FRAMES_DIR).iterdir() if p.name.isdigit())
+            feats = []
+            for i in range(0, len(steps), 16):
+                xs = [BD.frame_inputs(D.read_frame(D.frame_dir(ep_dir, s)), lidar_points) for s in steps[i:i + 16]]
+                rgb = torch.stack([x["rgb"] for x in xs])  # (b, 4, 3, H, W)
+                lidar = torch.stack([x["lidar"] for x in xs])  # (b, P, 4)
+                feats.append(model.encoder(rgb, lidar).half())  # (b, S, d)
+            tmp = f.with_suffix(".tmp")
+            torch.save({"steps": steps, "features": torch.cat(feats)}, tmp)
+            tmp.replace(f)
+        blob = torch.load(f, weights_only=True)
+        out[ep_dir.name] = (blob["features"], {s: i for i, s in enumerate(blob["steps"])})
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return out
+
+
+# ------------------------------------------------------------------------------------------ train
+def lr_at(step: int, cfg: TrainConfig, peak: float) -> float:
+    """Linear warm-up from warmup_lr to ``peak``, then cosine down to min_lr (scaled for other peaks)."""
+    if step < cfg.warmup_steps:
+        return cfg.warmup_lr + (peak - cfg.warmup_lr) * step / cfg.warmup_steps
+    floor = cfg.min_lr * peak / cfg.lr
+    t = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return floor + 0.5 * (peak - floor) * (1 + math.cos(math.pi * min(1.0, t)))
+
+
+def build(cfg: TrainConfig, init: str | None):
+    """(model, pretrain heads or None, optimiser param groups with their peak lrs)."""
+    from bevdriver.checkpoint import load_checkpoint
+    from bevdriver.config import PRESETS
+    from bevdriver.model import BEVDriver
+    from bevdriver.pretrain_heads import PretrainHeads
+
+    if init:
+        model, _meta = load_checkpoint(init)
+    else:
+        mcfg = PRESETS[cfg.preset]
+        if cfg.llm_path:
+            mcfg = dataclasses.replace(mcfg, llm=dataclasses.replace(mcfg.llm, path=str(Path(cfg.llm_path).resolve())))
+        model = BEVDriver(mcfg)
+    heads = None
+    if cfg.stage == "encoder":
+        model.set_trainable(encoder=True, qformer=False, llm="frozen", heads=False)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed)
+            heads = PretrainHeads(model.cfg.encoder, model.cfg.pretrain, model.encoder.front_channels)
+        backbone = [p for n, p in model.encoder.named_parameters() if n.startswith(("image.", "lidar."))]
+        rest = [p for n, p in model.encoder.named_parameters() if not n.startswith(("image.", "lidar."))]
+        groups = [{"params": backbone, "peak": cfg.backbone_lr}, {"params": rest + list(heads.parameters()),
+                                                                  "peak": cfg.encoder_lr}]
+        wd = cfg.encoder_weight_decay
+    else:
+        model.set_trainable(encoder=cfg.stage == "end_to_end", qformer=True if cfg.qformer == "all" else "query",
+                            llm="lora", heads=True)
+        groups = [{"params": [p for p in model.parameters() if p.requires_grad], "peak": cfg.lr}]
+        wd = cfg.weight_decay
+    opt = torch.optim.AdamW([{"params": g["params"], "lr": g["peak"]} for g in groups], weight_decay=wd)
+    return model, heads, opt, [g["peak"] for g in groups]
+
+
+def loss_of(cfg: TrainConfig, model, heads, batch: dict) -> tuple[torch.Tensor, dict]:
+    from bevdriver.pretrain_heads import pretrain_loss
+
+    if cfg.stage == "encoder":
+        tokens, aux = model.encoder(batch["rgb"], batch["lidar"], return_aux=True)  # (B, S, d)
+        out = heads(tokens, aux)
+        targets = {"detection": batch["detection"], "light": batch["light_state"],
+                   "seg": batch["semantic"].long(), "episode": batch["episode"], "frame": batch["frame"]}
+        return pretrain_loss(out, targets, model.cfg.pretrain)
+    valid = batch["valid"]
+    if "bev" in batch:
+        out = model.forward_bev(batch["bev"], batch["speed"], batch["instruction"], valid)
+    else:
+        out = model(batch["rgb"], batch["lidar"], batch["speed"], batch["instruction"], valid)
+    wmask = valid[..., None] & batch["waypoint_valid"]  # (B, T, 5)
+    total, parts = model.loss(out, batch["waypoints"], batch["completed"], valid, wmask.all(-1))
+    return total, parts
+
+
+def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, progress: bool = True,
+          stop_after: int | None = None) -> Path | None:
+    """Run (or resume) one stage into ``out``; returns the checkpoint folder it writes at the end.
+    ``stop_after``: stop (as a kill would, right after saving) at that step; returns None."""
+    from bevdriver.checkpoint import save_checkpoint
+    from bevdriver.data import FrameDataset
+
+    torch.set_num_threads(cfg.threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    stamp = {"config": dataclasses.asdict(cfg), "data": str(Path(data).resolve()), "init": init or ""}
+    run_file = out / "run.json"
+    if run_file.exists() and json.loads(run_file.read_text()) != stamp:
+        raise ValueError(f"{out} holds a run of another configuration: use a new --out folder")
+    run_file.write_text(json.dumps(stamp, indent=1))
+    torch.manual_seed(cfg.seed)
+    model, heads, opt, peaks = build(cfg, init)
+    start = 0
+    state_file = out / "state.pt"
+    if state_file.exists():  # resume after a kill
+        state = torch.load(state_file, map_location="cpu", weights_only=False)
+        model.load_state_dict(state["model"])
+        if heads is not None:
+            heads.load_state_dict(state["heads"])
+        opt.load_state_dict(state["opt"])
+        torch.set_rng_state(state["rng"])  # dropout continues as if never stopped
+        start = state["step"]
+    log_file = out / "train_log.jsonl"
+    kept = [x for x in (log_file.read_text().splitlines() if log_file.exists() else []) if json.loads(x)["step"] <= start]
+    log_file.write_text("".join(x + "\n" for x in kept))
+    if cfg.stage == "encoder":
+        dataset = FrameDataset(data, cfg.lidar_points)
+    elif cfg.stage == "pipeline":
+        feats = cache_features(model, data, out / "features", cfg.lidar_points, progress)
+        dataset = WindowDataset(data, cfg.history, cfg.clip_stride, cfg.lidar_points, feats)
+    else:
+        dataset = WindowDataset(data, cfg.history, cfg.clip_stride, cfg.lidar_points)
+    if len(dataset) < cfg.batch_size:
+        raise ValueError(f"{data}: {len(dataset)} training samples, fewer than one batch of {cfg.batch_size}")
+    model.train()
+    if heads is not None:
+        heads.train()
+    loader = DataLoader(dataset, batch_sampler=_Batches(len(dataset), cfg, start), collate_fn=_collate,
+                        num_workers=cfg.workers if cfg.stage != "pipeline" else 0,
+                        worker_init_fn=_single_thread, generator=torch.Generator().manual_seed(cfg.seed))
+    bar = _bar(cfg.steps, f"{cfg.stage}", progress, initial=start)
+    trainable = [p for g in opt.param_groups for p in g["params"]]
+    step, t_wait, t_last = start, 0.0, time.perf_counter()
+    t_fetch = time.perf_counter()
+    with log_file.open("a") as log:
+        for batch in loader:
+            t_wait += time.perf_counter() - t_fetch
+            for g, peak in zip(opt.param_groups, peaks):
+                g["lr"] = lr_at(step, cfg, peak)
+            loss, parts = loss_of(cfg, model, heads, batch)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(trainable, cfg.grad_clip)
+            opt.step()
+            step += 1
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                now = time.perf_counter()
+                n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
+                log.write(json.dumps({"step": step, "loss": round(loss.item(), 5),
+                                      **{k: round(v, 5) for k, v in parts.items()},
+                                      "lr": opt.param_groups[-1]["lr"],
+                                      "samples_per_s": round(n * cfg.batch_size / (now - t_last), 2),
+                                      "loader_wait_s": round(t_wait, 3)}) + "\n")
+                log.flush()
+                t_last, t_wait = now, 0.0
+            if step % cfg.save_every == 0 or step == cfg.steps or step == stop_after:
+                _save_state(state_file, model, heads, opt, step)
+            if step == stop_after:
+                return None
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(f"loss {loss.item():.3f}")
+            t_fetch = time.perf_counter()
+    if bar is not None:
+        bar.close()
+    plot_log(log_file, out / "loss.png")
+    ckpt = save_checkpoint(model, out / "checkpoint", cfg.lidar_points,
+                           extra={"trained": {"stage": cfg.stage, "steps": cfg.steps, "data": stamp["data"]}})
+    return ckpt
+
+
+def _save_state(path: Path, model, heads, opt, step: int) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save({"model": model.state_dict(), "heads": heads.state_dict() if heads is not None else None,
+                "opt": opt.state_dict(), "step": step, "rng": torch.get_rng_state()}, tmp)
+    tmp.replace(path)
+
+
+def _single_thread(_worker: int) -> None:
+    torch.set_num_threads(1)
+
+
+def _bar(total: int, desc: str, on: bool, initial: int = 0):
+    if not on:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc=desc, unit="step")
+
+
+def plot_log(log_file: Path, png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(x) for x in log_file.read_text().splitlines() if x.strip()]
+    if not rows:
+        return
+    keys = [k for k in rows[0] if k not in ("step", "lr", "samples_per_s", "loader_wait_s")]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for k in keys:
+        ax.plot([r["step"] for r in rows], [r.get(k, float("nan")) for r in rows], label=k)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.set_yscale("log")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bevdriver.train", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("stage", choices=STAGES)
+    p.add_argument("--data", required=True, help="a dataset folder written by langauto collect")
+    p.add_argument("--out", required=True, help="the run folder (resumes what is there)")
+    p.add_argument("--init", help="a checkpoint folder to start from (stages 2 and 3: stage 1's checkpoint)")
+    defaults = TrainConfig()
+    for f in dataclasses.fields(TrainConfig):
+        if f.name == "stage":
+            continue
+        p.add_argument(f"--{f.name.replace('_', '-')}", type=type(getattr(defaults, f.name)),
+                       default=getattr(defaults, f.name))
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    a = p.parse_args(argv)
+    values = {f.name: getattr(a, f.name) for f in dataclasses.fields(TrainConfig) if f.name != "stage"}
+    try:
+        cfg = TrainConfig(stage=a.stage, **values)
+        ckpt = train(cfg, Path(a.data), Path(a.out), a.init, progress=not a.quiet)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(ckpt)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,100 @@
+"""Config presets and checks, the LiDAR raster, the BEV encoder and its pre-training heads."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from bevdriver.config import PAPER, TINY, BEVDriverConfig
+from bevdriver.encoder import BEVEncoder, rasterize_lidar
+from bevdriver.pretrain_heads import PretrainHeads, light_index, pretrain_loss, temporal_contrastive_loss
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def test_config_from_dict_overrides_and_rejects():
+    cfg = BEVDriverConfig.from_dict({"encoder": {"image_hw": [120, 160]}, "llm": {"lora_r": 8}, "history": 20})
+    assert cfg.encoder.image_hw == (120, 160) and cfg.llm.lora_r == 8 and cfg.history == 20
+    assert cfg.qformer == TINY.qformer
+    with pytest.raises(ValueError, match="qformer.layerz"):
+        BEVDriverConfig.from_dict({"qformer": {"layerz": 3}})
+    with pytest.raises(ValueError, match="llm.lora_r"):
+        BEVDriverConfig.from_dict({"llm": {"lora_r": "16"}})
+    with pytest.raises(ValueError, match="encoder.bev_grid"):
+        BEVDriverConfig.from_dict({"encoder": {"bev_grid": 3}})
+    assert BEVDriverConfig.from_dict(TINY.to_dict()) == TINY
+    assert BEVDriverConfig.from_dict({}, preset="paper") == PAPER
+
+
+def test_paper_preset_is_the_papers():
+    assert (PAPER.encoder.image_backbone, PAPER.encoder.d_model, PAPER.encoder.layers) == ("resnet50", 256, 6)
+    q = PAPER.qformer
+    assert (q.queries, q.hidden, q.layers, q.heads, q.cross_every) == (32, 768, 12, 12, 2)
+    llm = PAPER.llm
+    assert (llm.hidden, llm.layers, llm.intermediate, llm.vocab_size) == (4096, 32, 11008, 32000)
+    assert (llm.lora_r, llm.lora_alpha, llm.lora_dropout, llm.lora_targets) == (16, 32, 0.05, ("q_proj", "v_proj"))
+
+
+def test_rasterize_lidar_cells_channels_and_padding():
+    cfg = TINY.encoder  # 0.5 m cells, x in [-12, 28), y in [-20, 20): 80 x 80
+    pts = torch.tensor([[[27.9, 19.9, 0.1, 0.5],  # farthest ahead, farthest left, ground
+                         [-11.9, -19.9, 1.0, 0.9],  # farthest behind, farthest right, obstacle
+                         [0.0, 0.0, 0.0, 0.0],  # padding
+                         [30.0, 0.0, 1.0, 1.0],  # out of range
+                         [5.0, 0.0, 6.0, 1.0]]])  # above lidar_max_z_m
+    r = rasterize_lidar(pts, cfg)
+    assert r.shape == (1, 3, 80, 80)
+    assert torch.allclose(r[0, :, 0, 0], torch.tensor([0.2, 0.0, 0.5]))
+    assert torch.allclose(r[0, :, 79, 79], torch.tensor([0.0, 0.2, 0.9]))
+    assert float(r.sum()) == pytest.approx(1.8)
+    many = torch.tensor([[[1.0, 1.0, 1.0, 0.3]] * 12])  # saturates at 5 points
+    assert float(rasterize_lidar(many, cfg)[0, 1].max()) == 1.0
+
+
+def test_encoder_shapes_and_pretrain_heads():
+    enc = BEVEncoder(TINY.encoder)
+    heads = PretrainHeads(TINY.encoder, TINY.pretrain, enc.front_channels)
+    rgb = torch.randint(0, 256, (2, 4, 3, 120, 160), dtype=torch.uint8)
+    lidar = torch.randn(2, 512, 4) * 10
+    tokens, aux = enc(rgb, lidar, return_aux=True)
+    assert tokens.shape == (2, TINY.encoder.n_tokens, 128) == (2, 27, 128)
+    out = heads(tokens, aux)
+    assert out["detection"].shape == (2, 20, 20, 7) and out["light_logits"].shape == (2, 4)
+    assert out["seg_logits"].shape == (2, 23, 12, 16) and out["embedding"].shape == (2, 64)
+    light = torch.tensor([light_index("red"), light_index("off")])
+    targets = {"detection": torch.zeros(2, 20, 20, 7), "light": light,
+               "seg": torch.randint(0, 23, (2, 120, 160)), "episode": torch.tensor([0, 0]), "frame": torch.tensor([0, 3])}
+    targets["detection"][0, 3, 4] = torch.tensor([1.0, 0.1, -0.2, 0.3, 4.5, 1.8, 5.0])
+    total, parts = pretrain_loss(out, targets, TINY.pretrain)
+    assert set(parts) == {"detection", "segmentation", "contrastive", "light"} and torch.isfinite(total)
+    total.backward()
+    assert enc.image.conv1.weight.grad is not None and enc.queries.grad.abs().sum() > 0
+    no_light = TINY.pretrain.__class__(use_light_loss=False)
+    assert "light" not in pretrain_loss(out, targets, no_light)[1]
+
+
+def test_detection_tokens_decode_their_own_block():
+    heads = PretrainHeads(TINY.encoder, TINY.pretrain, 32).eval()  # G = 5: each token owns 4 x 4 cells
+    tokens = torch.randn(1, 27, 128)
+    base = heads.detection(tokens[:, :25])
+    moved = tokens.clone()
+    moved[0, 1] += 1.0  # token (row 0, column 1)
+    aux = {"front_s8": torch.randn(1, 32, 12, 16), "front_tokens": torch.randn(1, 128, 3, 4)}
+    changed = (heads(moved, aux)["detection"] - heads(tokens, aux)["detection"]).abs().sum(-1)[0] > 0  # (20, 20)
+    assert changed[0:4, 4:8].all() and changed.sum() == 16
+    assert base.shape == (1, 25, 16 * 7)
+
+
+def test_temporal_contrastive_prefers_near_frames_close():
+    episode, frame = torch.tensor([0, 0, 0, 1]), torch.tensor([0, 5, 80, 0])
+    a, b = torch.tensor([1.0, 0.0]), torch.tensor([0.0, 1.0])
+    good = torch.stack([a, a, b, b])  # frames 0 and 5 alike, the far frame and the other episode apart
+    bad = torch.stack([a, b, a, a])
+    assert temporal_contrastive_loss(good, episode, frame) < temporal_contrastive_loss(bad, episode, frame)
+    assert float(temporal_contrastive_loss(good, torch.tensor([0, 1, 2, 3]), frame)) == 0.0  # no positives

@@ -1,0 +1,158 @@
+"""BEVDriver end to end: shapes, trainable sets, an overfit, determinism, step() == forward()."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from bevdriver.config import TINY
+from bevdriver.model import BEVDriver, parameter_counts
+
+TEXT = "At the next traffic light, please turn left."
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def model() -> BEVDriver:
+    return BEVDriver(TINY)
+
+
+def _clip(b: int, t: int, seed: int = 0) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    return {"rgb": torch.randint(0, 256, (b, t, 4, 3, 120, 160), dtype=torch.uint8, generator=g),
+            "lidar": torch.randn(b, t, 256, 4, generator=g) * 10,
+            "speed": torch.rand(b, t, generator=g) * 8}
+
+
+def test_forward_shapes_and_padding(model):
+    model.eval()
+    c = _clip(2, 3)
+    mask = torch.tensor([[True, True, True], [True, True, False]])
+    with torch.no_grad():
+        out = model(c["rgb"], c["lidar"], c["speed"], [TEXT, "Turn right."], mask)
+        short = model(c["rgb"][1:, :2], c["lidar"][1:, :2], c["speed"][1:, :2], ["Turn right."])
+    assert out["waypoints"].shape == (2, 3, 5, 2) and out["completion_logits"].shape == (2, 3, 2)
+    # a padded clip's real frames do not depend on the padding or on the other clip (left-padded text)
+    assert torch.allclose(out["waypoints"][1, :2], short["waypoints"][0], atol=1e-4)
+    with torch.no_grad():  # from cached (float16) BEV tokens, as a frozen-encoder training loop does
+        bev = model.encoder(c["rgb"].flatten(0, 1), c["lidar"].flatten(0, 1)).view(2, 3, 27, 128).half()
+        cached = model.forward_bev(bev, c["speed"], [TEXT, "Turn right."], mask)
+    assert torch.allclose(cached["waypoints"][mask], out["waypoints"][mask], atol=1e-3)
+    loss, parts = model.loss(out, torch.randn(2, 5, 2), torch.tensor([[0, 0, 1], [0, 1, 0]]), mask)
+    assert torch.isfinite(loss) and set(parts) == {"waypoints_l1", "completion_ce"}
+    per_frame, _ = model.loss(out, torch.randn(2, 3, 5, 2), torch.zeros(2, 3, dtype=torch.long), mask)
+    assert torch.isfinite(per_frame)
+    counts = parameter_counts(model)
+    assert counts["total"] == sum(v for k, v in counts.items() if k not in ("total", "llm_lora"))
+
+
+def test_trainable_sets(model):
+    model.set_trainable(encoder=False, qformer=False, llm="lora", heads=True)
+    names = [n for n, p in model.named_parameters() if p.requires_grad]
+    assert names and all("lora_" in n or n.startswith(("waypoint_head.", "completion_head.")) for n in names)
+    assert any("lora_" in n for n in names)
+    model.train()
+    assert not model.encoder.training and not model.qformer.training  # frozen parts stay in eval mode
+    assert model.llm.training and model.waypoint_head.training
+    model.set_trainable()  # stage 2: frozen encoder
+    assert not any(p.requires_grad for p in model.encoder.parameters())
+    assert all(p.requires_grad for p in model.qformer.parameters())
+    model.set_trainable(encoder=True)  # stage 3: end to end
+    assert all(p.requires_grad for p in model.encoder.parameters())
+    model.set_trainable()
+    model.eval()
+
+
+def test_loss_falls_on_a_tiny_batch():
+    model = BEVDriver(dataclasses.replace(TINY, seed=1))
+    model.set_trainable(encoder=False, qformer=False, llm="lora", heads=True)
+    model.train()
+    torch.manual_seed(0)  # LoRA dropout draws from the global generator
+    c = _clip(2, 2, seed=1)
+    target = torch.tensor([[[1.5, 0.0], [3.0, 0.2], [4.5, 0.5], [6.0, 1.0], [7.5, 1.8]],
+                           [[1.0, 0.0], [2.0, -0.3], [3.0, -0.8], [3.5, -1.5], [4.0, -2.5]]])
+    done = torch.tensor([[0, 1], [0, 0]])
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=3e-3)
+    losses = []
+    for _ in range(30):
+        out = model(c["rgb"], c["lidar"], c["speed"], [TEXT, "Turn right."])
+        loss, _ = model.loss(out, target, done)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.3 * losses[0]
+
+
+def test_same_seed_same_model_and_output(model):
+    torch.manual_seed(1234)  # the outer RNG state does not matter
+    twin = BEVDriver(TINY).eval()
+    model.eval()
+    c = _clip(1, 2, seed=2)
+    with torch.no_grad():
+        a = model(c["rgb"], c["lidar"], c["speed"], [TEXT])
+        b = twin(c["rgb"], c["lidar"], c["speed"], [TEXT])
+    assert torch.equal(a["waypoints"], b["waypoints"]) and torch.equal(a["completion_logits"],
+                                                                       b["completion_logits"])
+
+
+def _steps(model, c, text, frames):
+    outs = []
+    for k in frames:
+        cams = c["rgb"][0, k].permute(0, 2, 3, 1).numpy()  # (4, H, W, 3)
+        outs.append(model.step(cams, c["lidar"][0, k].numpy(), float(c["speed"][0, k]), text))
+    return outs
+
+
+def test_step_matches_full_clip_forward(model):
+    c = _clip(1, 4, seed=3)
+    model.new_episode()
+    with torch.no_grad():
+        full = model(c["rgb"], c["lidar"], c["speed"], [TEXT])
+    outs = _steps(model, c, TEXT, range(4))
+    for k, (wp, p_done) in enumerate(outs):
+        assert wp.shape == (5, 2) and wp.dtype == np.float32
+        np.testing.assert_allclose(wp, full["waypoints"][0, k].numpy(), atol=1e-4)
+        assert p_done == pytest.approx(float(torch.softmax(full["completion_logits"][0, k], -1)[1]), abs=1e-5)
+    # a dict of cameras (Observation.cameras) works as well
+    names = ("front", "left", "right", "rear")
+    model.new_episode()
+    wp, _ = model.step({n: c["rgb"][0, 0, i].permute(1, 2, 0).numpy() for i, n in enumerate(names)},
+                       c["lidar"][0, 0].numpy(), float(c["speed"][0, 0]), TEXT)
+    np.testing.assert_allclose(wp, full["waypoints"][0, 0].numpy(), atol=1e-4)
+
+
+def test_history_window_and_instruction_change(model):
+    c = _clip(1, 4, seed=4)
+    model.cfg = dataclasses.replace(TINY, history=2)
+    try:
+        model.new_episode()
+        wp, _ = _steps(model, c, TEXT, range(4))[-1]
+        with torch.no_grad():
+            window = model(c["rgb"][:, 2:], c["lidar"][:, 2:], c["speed"][:, 2:], [TEXT])
+        np.testing.assert_allclose(wp, window["waypoints"][0, -1].numpy(), atol=1e-4)
+        model.cfg = dataclasses.replace(TINY, on_new_instruction="requery")
+        model.new_episode()
+        _steps(model, c, TEXT, range(3))
+        wp_new, _ = _steps(model, c, "Turn right.", [3])[0]
+        with torch.no_grad():
+            requeried = model(c["rgb"], c["lidar"], c["speed"], ["Turn right."])
+        np.testing.assert_allclose(wp_new, requeried["waypoints"][0, -1].numpy(), atol=1e-4)
+    finally:
+        model.cfg = TINY
+    model.new_episode()  # reset (the default): a new instruction starts a new history
+    _steps(model, c, TEXT, range(3))
+    wp_reset, _ = _steps(model, c, "Turn right.", [3])[0]
+    with torch.no_grad():
+        alone = model(c["rgb"][:, 3:], c["lidar"][:, 3:], c["speed"][:, 3:], ["Turn right."])
+    np.testing.assert_allclose(wp_reset, alone["waypoints"][0, 0].numpy(), atol=1e-4)

@@ -1,0 +1,96 @@
+"""The three training stages on a dataset our recorder writes, resume after a kill, the open-loop
+evaluation, and the trained agent driving through the benchmark's process boundary."""
+
+import dataclasses
+import json
+
+import pytest
+import torch
+
+from bevdriver.checkpoint import load_checkpoint
+from bevdriver.evaluate import eval_open_loop
+from bevdriver.train import TrainConfig, WindowDataset, train
+from langauto.collect import CollectConfig, collect
+from langauto.routes import generate
+
+pytestmark = [pytest.mark.sumo, pytest.mark.render, pytest.mark.slow]
+SMALL = dict(batch_size=2, history=8, clip_stride=8, lidar_points=1024, warmup_steps=2, log_every=1, threads=1,
+             workers=0)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bev_ds")
+    collect(generate("Town01", "tiny", 1, 5), root, CollectConfig(max_frames=100), workers=1, progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def encoder_run(data, tmp_path_factory):
+    out = tmp_path_factory.mktemp("enc")
+    ckpt = train(TrainConfig(stage="encoder", steps=3, save_every=3, **SMALL), data, out, progress=False)
+    return out, ckpt
+
+
+def test_windows_have_per_frame_targets(data):
+    ds = WindowDataset(data, 8, 8, 1024)
+    item = ds[3]
+    assert item["rgb"].shape[:2] == (8, 4) and item["waypoints"].shape == (8, 5, 2)
+    assert item["completed"].shape == (8,) and item["valid"].dtype == torch.bool
+    assert "[x]" not in item["instruction"] and item["instruction"]
+
+
+def test_encoder_stage_logs_and_writes_a_small_checkpoint(encoder_run):
+    out, ckpt = encoder_run
+    rows = [json.loads(x) for x in (out / "train_log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [1, 2, 3]
+    assert all(k in rows[0] for k in ("detection", "segmentation", "light", "contrastive", "samples_per_s"))
+    assert (out / "loss.png").exists()
+    model, meta = load_checkpoint(ckpt)
+    assert meta["trained"]["stage"] == "encoder"
+    stored = torch.load(ckpt / "weights.pt", weights_only=True)
+    assert stored and all(k.startswith("encoder.") for k in stored)  # nothing else changed: nothing else stored
+
+
+def test_pipeline_resumes_after_a_kill_to_the_same_weights(data, encoder_run, tmp_path):
+    cfg = TrainConfig(stage="pipeline", steps=6, save_every=100, **SMALL)
+    whole = train(cfg, data, tmp_path / "a", init=str(encoder_run[1]), progress=False)
+    assert train(cfg, data, tmp_path / "b", init=str(encoder_run[1]), progress=False, stop_after=3) is None
+    resumed = train(cfg, data, tmp_path / "b", init=str(encoder_run[1]), progress=False)
+    a = torch.load(whole / "weights.pt", weights_only=True)
+    b = torch.load(resumed / "weights.pt", weights_only=True)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert not any(k.startswith("encoder.") and not torch.equal(a[k], torch.load(
+        encoder_run[1] / "weights.pt", weights_only=True)[k]) for k in a if k.startswith("encoder."))  # frozen
+    steps = [json.loads(x)["step"] for x in (tmp_path / "b" / "train_log.jsonl").read_text().splitlines()]
+    assert steps == [1, 2, 3, 4, 5, 6]  # no step logged twice
+    with pytest.raises(ValueError, match="another configuration"):
+        train(dataclasses.replace(cfg, lr=1.0), data, tmp_path / "b", progress=False)
+
+
+def test_end_to_end_trains_the_encoder_too(data, encoder_run, tmp_path):
+    cfg = TrainConfig(stage="end_to_end", steps=2, save_every=100, **SMALL)
+    ckpt = train(cfg, data, tmp_path, init=str(encoder_run[1]), progress=False)
+    before = torch.load(encoder_run[1] / "weights.pt", weights_only=True)
+    after = torch.load(ckpt / "weights.pt", weights_only=True)
+    assert any(not torch.equal(before[k], after[k]) for k in before)
+
+
+def test_open_loop_figures(data, encoder_run):
+    r = eval_open_loop(encoder_run[1], data, history=8, max_windows=4)
+    assert r["windows"] == 4 and r["frames"] > 0
+    assert 0.0 < r["ade_m"] < 100.0 and r["fde_m"] >= 0.0 and 0.0 <= r["completion_accuracy"] <= 1.0
+
+
+def test_the_agent_drives_at_the_sensors_level_through_the_runner(data, encoder_run, tmp_path):
+    from langauto.routes import default_route_file, load_routes
+    from langauto.runner import RunConfig, run_route
+
+    cfg = TrainConfig(stage="pipeline", steps=2, save_every=100, **SMALL)
+    ckpt = train(cfg, data, tmp_path / "p", init=str(encoder_run[1]), progress=False)
+    route = load_routes(default_route_file("tiny"))[0]
+    route = dataclasses.replace(route, end_s_m=route.start_s_m + 20.0)  # a short stretch: 21 s of timeout
+    row, log = run_route(route, 0, RunConfig(agent="bevdriver", agent_options={"checkpoint": str(ckpt)}))
+    assert row["access"] == "sensors" and row["isolation"] == "process" and row["agent"] == "bevdriver"
+    assert not row["status"].startswith(("Failed - agent", "Failed - crash", "Failed - invalid")), row["status"]
+    assert len(log.steps) > 50
