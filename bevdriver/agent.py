@@ -20,7 +20,7 @@ class BEVDriverAgent:
     access = "sensors"
     needs_sensors = True
 
-    def __init__(self, checkpoint: str | None = None, threads: int = 1):
+    def __init__(self, checkpoint: str | None = None, threads: int = 1, blank_instruction: bool = False):
         import torch
 
         # one thread on purpose: with a second process busy beside it, OpenMP spin-waiting made a
@@ -33,6 +33,7 @@ class BEVDriverAgent:
         self.model, meta = load_checkpoint(folder)
         self.lidar_points = int(meta.get("lidar_points", 4096))
         self.controller = WaypointController(PIDConfig.from_dict(meta.get("pid", {})))
+        self.blank_instruction = bool(blank_instruction)  # the language ablation: the model reads ""
         self.last_waypoints = None  # (5, 2) ego frame, for whoever draws them
         self.last_p_done = 0.0
 
@@ -46,6 +47,7 @@ class BEVDriverAgent:
 
         x = frame_inputs(live_frame(obs.cameras, obs.lidar), self.lidar_points)
         cams = x["rgb"].permute(0, 2, 3, 1)  # (4, 3, H, W) -> (4, H, W, 3) uint8
-        wp, p_done = self.model.step(cams, x["lidar"], obs.speed_mps, obs.instruction)
+        text = "" if self.blank_instruction else obs.instruction
+        wp, p_done = self.model.step(cams, x["lidar"], obs.speed_mps, text)
         self.last_waypoints, self.last_p_done = wp, p_done
         return self.controller.step(wp, obs.speed_mps)

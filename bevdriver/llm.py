@@ -92,12 +92,22 @@ def load_llm_folder(folder: str | Path, dtype: str = "float32"):
 
 
 def make_tiny_llm_folder(folder: str | Path, cfg: LLMConfig = LLMConfig(), steps: int = 300, seed: int = 0) -> Path:
+    """Corpus -> BPE tokenizer -> tiny Llama -> causal-LM pre-training -> ``folder`` (HF format), with
+    ``pretrain_log.jsonl`` (the loss of every step) and ``pretrain.json`` (what made it)."""
+    import json
+
     corpus = build_corpus(seed)
     tokenizer = train_tokenizer(corpus, cfg.vocab_size)
     torch.manual_seed(seed)
     model = build_tiny_llm(cfg, tokenizer)
-    pretrain_tiny_llm(model, tokenizer, corpus, steps, seed)
-    return save_llm(model, tokenizer, folder)
+    losses = pretrain_tiny_llm(model, tokenizer, corpus, steps, seed)
+    folder = save_llm(model, tokenizer, folder)
+    (folder / "pretrain_log.jsonl").write_text("".join(json.dumps({"step": k + 1, "loss": round(v, 5)}) + "\n"
+                                                       for k, v in enumerate(losses)))
+    (folder / "pretrain.json").write_text(json.dumps({"steps": steps, "seed": seed, "corpus_lines": len(corpus),
+                                                      "command": f"bevdriver build-llm {folder} --steps {steps} "
+                                                                 f"--seed {seed}"}, indent=1))
+    return folder
 
 
 def apply_lora(model, cfg: LLMConfig):

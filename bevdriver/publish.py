@@ -1,0 +1,40 @@
+"""Put a trained recipe's checkpoint where the agent finds it, with what made it.
+
+``python -m bevdriver.publish RUNS_DIR DEST "COMMAND"``: copies ``RUNS_DIR/pipeline/checkpoint`` to
+DEST and beside it the training logs of every stage (the LLM's pre-training, the encoder, the
+pipeline), their loss curves and ``command.txt`` (the exact command); refuses if DEST would pass
+30 MB (the limit for a committed checkpoint).
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+LIMIT_BYTES = 30 << 20
+
+
+def publish(runs: Path, dest: Path, command: str) -> Path:
+    runs, dest = Path(runs), Path(dest)
+    src = runs / "pipeline" / "checkpoint"
+    if not (src / "weights.pt").exists():
+        raise FileNotFoundError(f"{src}: no trained checkpoint")
+    if dest.exists():
+        shutil.rmtree(dest)
+    shutil.copytree(src, dest)
+    for name, stage in (("llm", runs / "llm"), ("encoder", runs / "encoder"), ("pipeline", runs / "pipeline")):
+        for f, out in (("pretrain_log.jsonl", f"{name}_train_log.jsonl"), ("train_log.jsonl", f"{name}_train_log.jsonl"),
+                       ("loss.png", f"{name}_loss.png"), ("run.json", f"{name}_run.json")):
+            if (stage / f).exists():
+                shutil.copy(stage / f, dest / out)
+    (dest / "command.txt").write_text(command.strip() + "\n")
+    size = sum(f.stat().st_size for f in dest.rglob("*") if f.is_file())
+    if size > LIMIT_BYTES:
+        raise ValueError(f"{dest}: {size / 2**20:.1f} MB, over the 30 MB a committed checkpoint may have")
+    print(f"{dest}: {size / 2**20:.1f} MB")
+    return dest
+
+
+if __name__ == "__main__":
+    publish(Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3])
