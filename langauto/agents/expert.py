@@ -49,6 +49,7 @@ class ExpertAgent(Agent):
         self.progress = Progress(self.info.path_xy, self.info.path_s_m, self.info.start_s_m)
         self.stopped_at: dict[float, int] = {}  # stop line -> steps spent stopped there
         self.done_stops: set[float] = set()
+        self.waited_s: dict[float, float] = {}  # junction start -> seconds spent waiting at its entry
 
     def act(self, obs: Observation) -> Control:
         st = obs.state
@@ -72,13 +73,23 @@ class ExpertAgent(Agent):
                 self.stopped_at[line] = self.stopped_at.get(line, 0) + 1
                 if self.stopped_at[line] > 15:  # a full stop held for 1.5 s
                     self.done_stops.add(line)
-        gap = self._gap(st, s)
+        inside = self._in_junction(s)
+        gap = self._gap(st, s, committed=inside)
         if gap is not None:
             target = min(target, self._stop_for(gap - 4.0))
-        for a, b in self.info.junction_spans_m:  # do not block the box: enter only with its crossings clear
-            if 0.0 < a - s < 8.0 and not self._walkers_clear(st, a - 3.0, b + 6.0):
-                target = min(target, self._stop_for(a - s - 1.0))
-                break
+        for a, b in self.info.junction_spans_m:  # do not block the box: enter only when it can be crossed
+            front = s + self.params.length_m / 2
+            if not (0.0 < a - front < 10.0):
+                continue
+            waited = self.waited_s.get(a, 0.0)
+            clear_s = (b - front + self.params.length_m + 2.0) / max(e.speed_mps, 2.5)  # time to be through
+            horizon = clear_s + 1.5 if waited < 20.0 else 2.0  # patience: a long wait takes smaller gaps
+            if not (self._walkers_clear(st, a - 3.0, b + 6.0, max(5.0, horizon) if waited < 20.0 else 2.0)
+                    and self._crossing_clear(st, s, a, b, horizon) and self._exit_clear(st, s, b)):
+                target = min(target, self._stop_for(a - front - 0.5))
+                if e.speed_mps < 0.3:
+                    self.waited_s[a] = waited + 0.1
+            break
         throttle, brake = speed_control(target, e.speed_mps, self.params)
         return Control(steer, throttle, brake)
 
@@ -115,8 +126,58 @@ class ExpertAgent(Agent):
                     return False
         return True
 
-    def _gap(self, st, s: float) -> float | None:
-        """Path distance to the nearest actor that is, or will soon be, in the ego's corridor."""
+    def _in_junction(self, s: float) -> bool:
+        """The ego's box is (partly) inside a junction of the route: committed, it clears the box."""
+        half = self.params.length_m / 2
+        return any(a < s + half and s - half < b for a, b in self.info.junction_spans_m)
+
+    def _crossing_clear(self, st, s: float, a: float, b: float, horizon_s: float) -> bool:
+        """No moving vehicle will cross the route's stretch through the junction [a, b] within ``horizon_s``
+        (straight-line prediction); vehicles driving along the route (leaders, followers) do not count."""
+        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        keep = (path_s >= a - 1.0) & (path_s <= b + self.params.length_m / 2)
+        seg, seg_s = path_xy[keep], path_s[keep]
+        if len(seg) < 2:
+            return True
+        e = st.ego
+        for o in st.actors:
+            if o.kind == "pedestrian" or o.speed_mps < 0.5 or math.hypot(o.x_m - e.x_m, o.y_m - e.y_m) > 45.0:
+                continue
+            d0 = np.hypot(seg[:, 0] - o.x_m, seg[:, 1] - o.y_m)
+            k0 = int(np.argmin(d0))
+            tangent = seg[min(k0 + 1, len(seg) - 1)] - seg[max(k0 - 1, 0)]
+            along_route = abs(math.remainder(o.yaw_rad - math.atan2(tangent[1], tangent[0]), 2 * math.pi)) < 0.5
+            if d0[k0] < 1.5 and along_route:
+                continue  # on the route with our heading: a leader or a follower (the gap handles those)
+            reach = e.width_m / 2 + o.width_m / 2 + 0.6
+            vx, vy = o.speed_mps * math.cos(o.yaw_rad), o.speed_mps * math.sin(o.yaw_rad)
+            for t in np.arange(0.0, horizon_s + 0.01, 0.25):
+                for f in (-o.length_m / 2, 0.0, o.length_m / 2):  # its rear, centre and front
+                    px = o.x_m + vx * t + f * math.cos(o.yaw_rad)
+                    py = o.y_m + vy * t + f * math.sin(o.yaw_rad)
+                    if np.min(np.hypot(seg[:, 0] - px, seg[:, 1] - py)) < reach:
+                        return False
+        return True
+
+    def _exit_clear(self, st, s: float, b: float) -> bool:
+        """Room for the whole ego past the junction's end ``b``: no slow actor on the route there."""
+        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        keep = (path_s > b - 2.0) & (path_s < b + self.params.length_m + 3.0)
+        seg = path_xy[keep]
+        if len(seg) == 0:
+            return True
+        for o in st.actors:
+            if o.kind == "pedestrian" or o.speed_mps > 2.0:
+                continue
+            if np.min(np.hypot(seg[:, 0] - o.x_m, seg[:, 1] - o.y_m)) < st.ego.width_m / 2 + o.width_m / 2:
+                return False
+        return True
+
+    def _gap(self, st, s: float, committed: bool = False) -> float | None:
+        """Path distance to the nearest actor that is, or will soon be, in the ego's corridor.
+
+        Actors behind the ego's centre are followers: stopping for them helps nobody. Once ``committed``
+        (inside a junction) only vehicles that are in the corridor now count: it clears the box."""
         path_xy, path_s = self.info.path_xy, self.info.path_s_m
         ahead = np.flatnonzero((path_s > s - 1.0) & (path_s < s + 35.0))
         if len(ahead) == 0:
@@ -128,7 +189,11 @@ class ExpertAgent(Agent):
             if math.hypot(a.x_m - e.x_m, a.y_m - e.y_m) > 45.0:
                 continue
             vx, vy = a.speed_mps * math.cos(a.yaw_rad), a.speed_mps * math.sin(a.yaw_rad)
-            for t in (0.0, 0.7, 1.4, 2.1) if a.speed_mps > 0.3 else (0.0,):
+            d0 = np.hypot(pts[:, 0] - a.x_m, pts[:, 1] - a.y_m)
+            if path_s[ahead[int(np.argmin(d0))]] < s and d0.min() < 4.0:
+                continue  # beside or behind the ego: a follower
+            predict = a.speed_mps > 0.3 and not (committed and a.kind != "pedestrian")
+            for t in (0.0, 0.7, 1.4, 2.1) if predict else (0.0,):
                 px, py = a.x_m + vx * t, a.y_m + vy * t
                 d = np.hypot(pts[:, 0] - px, pts[:, 1] - py)
                 k = int(np.argmin(d))

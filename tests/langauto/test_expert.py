@@ -1,0 +1,62 @@
+"""The expert's junction and gap rules on hand-made world states (no SUMO): a straight route east
+along y = 0 with a junction from 40 m to 55 m."""
+
+import math
+
+import numpy as np
+
+from langauto.agents import Observation, RouteInfo, RoutePlan
+from langauto.agents.expert import ExpertAgent
+from sumo_scenarios.sim.state import Actor, EgoState, WorldState
+
+XY = np.stack([np.arange(0.0, 201.0), np.zeros(201)], axis=1)  # (201, 2)
+PLAN = RoutePlan("r", 190.0, XY, XY[:, 0].copy(), 5.0, 195.0, ((40.0, 55.0),))
+
+
+def ego_at(x: float, speed: float) -> EgoState:
+    return EgoState(x, 0.0, 0.0, speed, 0.0, 0.0, 4.9, 2.1, "a_b", 0, x, True)
+
+
+def act(agent: ExpertAgent, ego: EgoState, *actors: Actor):
+    st = WorldState(0, 0.0, ego, tuple(actors), (), (), (), (), ())
+    return agent.act(Observation(0, 0.0, ego.speed_mps, "", state=st))
+
+
+def fresh(x: float) -> ExpertAgent:
+    agent = ExpertAgent()
+    agent.reset(RouteInfo("Town01", "ClearNoon", "", PLAN))
+    agent.progress.s_m = x
+    return agent
+
+
+def car(x, y, yaw, speed) -> Actor:
+    return Actor("bg1.0", "vehicle", x, y, yaw, speed, 4.5, 1.8)
+
+
+def test_waits_at_the_junction_for_crossing_traffic_and_goes_when_it_has_passed():
+    coming = car(47.0, -20.0, math.pi / 2, 8.0)  # from the right, 20 m away: in the box within 3 s
+    assert act(fresh(36.0), ego_at(36.0, 4.0), coming).brake > 0.3
+    gone = car(47.0, 20.0, math.pi / 2, 8.0)  # the same car, past the junction
+    c = act(fresh(33.0), ego_at(33.0, 4.0), gone)
+    assert c.brake == 0.0 and c.throttle > 0.0
+
+
+def test_does_not_enter_a_junction_whose_exit_is_blocked():
+    queue = car(60.0, 0.0, 0.0, 0.0)  # standing just past the junction's end
+    assert act(fresh(36.0), ego_at(36.0, 4.0), queue).brake > 0.3
+
+
+def test_inside_the_junction_it_clears_the_box_instead_of_stopping_for_predicted_crossers():
+    coming = car(52.0, -12.0, math.pi / 2, 8.0)
+    c = act(fresh(46.0), ego_at(46.0, 4.0), coming)
+    assert c.brake == 0.0
+
+
+def test_a_follower_in_the_next_lane_does_not_stop_it():
+    beside_behind = car(16.0, 2.5, 0.0, 9.0)  # overtaking on the left, its centre behind ours
+    c = act(fresh(20.0), ego_at(20.0, 6.0), beside_behind)
+    assert c.brake == 0.0
+
+
+def test_a_standing_car_ahead_in_the_lane_stops_it():
+    assert act(fresh(20.0), ego_at(20.0, 6.0), car(28.0, 0.0, 0.0, 0.0)).brake > 0.3
