@@ -85,8 +85,9 @@ class ExpertAgent(Agent):
             clear_s = (b - front + self.params.length_m + 2.0) / max(e.speed_mps, 2.5)  # time to be through
             horizon = clear_s + 1.5 if waited < 20.0 else 2.0  # patience: a long wait takes smaller gaps
             if not (self._walkers_clear(st, a - 3.0, b + 6.0, max(5.0, horizon) if waited < 20.0 else 2.0)
-                    and self._crossing_clear(st, s, a, b, horizon) and self._exit_clear(st, s, b)):
-                target = min(target, self._stop_for(a - front - 0.5))
+                    and self._crossing_clear(st, s, a, b, horizon, 0.5 if waited < 20.0 else 2.0)
+                    and self._exit_clear(st, s, b)):
+                target = min(target, self._stop_for(a - front - 1.5))  # short of the crossing at its mouth
                 if e.speed_mps < 0.3:
                     self.waited_s[a] = waited + 0.1
             break
@@ -131,9 +132,11 @@ class ExpertAgent(Agent):
         half = self.params.length_m / 2
         return any(a < s + half and s - half < b for a, b in self.info.junction_spans_m)
 
-    def _crossing_clear(self, st, s: float, a: float, b: float, horizon_s: float) -> bool:
-        """No moving vehicle will cross the route's stretch through the junction [a, b] within ``horizon_s``
-        (straight-line prediction); vehicles driving along the route (leaders, followers) do not count."""
+    def _crossing_clear(self, st, s: float, a: float, b: float, horizon_s: float, moving_mps: float = 0.5) -> bool:
+        """No vehicle moving at ``moving_mps`` or more will cross the route's stretch through the junction
+        [a, b] within ``horizon_s`` (straight-line prediction); vehicles driving along the route (leaders,
+        followers) do not count. After a long wait ``moving_mps`` rises: a car creeping up to its own stop
+        line is waiting for us."""
         path_xy, path_s = self.info.path_xy, self.info.path_s_m
         keep = (path_s >= a - 1.0) & (path_s <= b + self.params.length_m / 2)
         seg, seg_s = path_xy[keep], path_s[keep]
@@ -141,7 +144,7 @@ class ExpertAgent(Agent):
             return True
         e = st.ego
         for o in st.actors:
-            if o.kind == "pedestrian" or o.speed_mps < 0.5 or math.hypot(o.x_m - e.x_m, o.y_m - e.y_m) > 45.0:
+            if o.kind == "pedestrian" or o.speed_mps < moving_mps or math.hypot(o.x_m - e.x_m, o.y_m - e.y_m) > 45.0:
                 continue
             d0 = np.hypot(seg[:, 0] - o.x_m, seg[:, 1] - o.y_m)
             k0 = int(np.argmin(d0))
