@@ -441,7 +441,7 @@ def _run(args) -> int:
                     wall_timeout_s=args.wall_timeout_s, agent_options=options,
                     agent_step_timeout_s=args.agent_step_timeout_s,
                     agent_first_step_timeout_s=args.agent_first_step_timeout_s, episode_logs=args.episode_logs,
-                    route_seed=args.route_seed)
+                    route_seed=args.route_seed, video_dir=str(Path(args.out) / "videos") if args.video else "")
     rows = run_benchmark(routes, cfg, Path(args.out), workers=args.workers, progress=not args.quiet,
                          backend=args.backend, address=args.address)
     paths = write_reports(rows, Path(args.out), f"LangAuto-SUMO: {args.agent}, {', '.join(args.tier)}")
@@ -464,6 +464,28 @@ def _rescore(args) -> int:
     report = rescore(Path(args.dir))
     print(report.summary())
     return 0 if report.identical else 1
+
+
+def video_input(text: str) -> str:
+    """An episode log (.jsonl / .jsonl.gz) or a rerun recording (.rrd)."""
+    existing_file(text)
+    if not (text.endswith((".jsonl", ".jsonl.gz")) or Path(text).suffix == ".rrd"):
+        raise argparse.ArgumentTypeError(f"{text}: expected an episode log (.jsonl or .jsonl.gz) or a .rrd recording")
+    return text
+
+
+def _video(args) -> int:
+    from langauto.video import video_from_log, video_from_rrd
+
+    src = Path(args.input)
+    name = src.name.removesuffix(".gz").removesuffix(".jsonl").removesuffix(".rrd") + ".mp4"
+    out = Path(args.out) if args.out else src.with_name(name)
+    try:
+        path, frames = (video_from_rrd if src.suffix == ".rrd" else video_from_log)(src, out)
+    except (json.JSONDecodeError, KeyError, TypeError, EOFError, UnicodeDecodeError) as exc:
+        raise InputError(f"{src}: not an episode log ({type(exc).__name__}: {exc})") from None
+    print(f"wrote {path}: {frames} frames, {frames / 10:.1f} s, {path.stat().st_size / 1e6:.2f} MB")
+    return 0
 
 
 def _collect(args) -> int:
@@ -549,6 +571,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--pedestrians", type=nonneg_int(1000), default=40, help="pedestrians walking in the town")
     run.add_argument("--rig", choices=["default", "lmdrive"], default="default", help="sensor rig for sensor agents")
     run.add_argument("--record", action="store_true", help="one rerun file per route in OUT/recordings")
+    run.add_argument("--video", action="store_true",
+                     help="one MP4 per route in OUT/videos: the cameras, birdview, LiDAR and a heads-up strip")
     run.add_argument("--backend", choices=["local", "ray"], default="local", help="local processes or Ray tasks")
     run.add_argument("--address", help="a Ray cluster address (with --backend ray)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -573,6 +597,11 @@ def build_parser() -> argparse.ArgumentParser:
     rsc = sub.add_parser("rescore", help="recompute every result row of a run from its episode logs alone", **kw)
     rsc.add_argument("dir", type=run_dir, help="a run folder written with --episode-logs")
     rsc.set_defaults(func=_rescore)
+
+    vi = sub.add_parser("video", help="an MP4 of a route from its episode log (top-down) or rerun recording", **kw)
+    vi.add_argument("input", type=video_input, help="OUT/episodes/ROUTE_repN.jsonl.gz (--episode-logs) or a .rrd")
+    vi.add_argument("--out", type=out_file(".mp4"), help="the MP4 to write (default: beside INPUT)")
+    vi.set_defaults(func=_video)
 
     co = sub.add_parser("collect", help="record a training dataset with the expert", **kw)
     co.add_argument("--split", choices=["train", "val"], default="train", help="train: no held-out weathers")

@@ -16,6 +16,7 @@ import multiprocessing
 import os
 import queue
 import secrets
+import sys
 import tempfile
 import time
 import traceback
@@ -28,8 +29,8 @@ import numpy as np
 from langauto.agents import IN_PROCESS, GroundTruth, InvalidControl, Observation, RouteInfo, RoutePlan, check_control
 from langauto.episode import EpisodeLog, EpisodeWriter, StepRecord, compress, finish_partial, read_episode
 from langauto.instructions import InstructionConfig, Instructor
-from langauto.metrics import (COMPLETE_END_M, COMPLETE_RC, completion_pct, deviated, evaluate, passed_waypoints,
-                              timeout_s)
+from langauto.metrics import (BLOCKED_S, COMPLETE_END_M, COMPLETE_RC, PENALTY, Infraction, completion_pct,
+                              deviated, evaluate, infractions, off_route_pct, passed_waypoints, timeout_s)
 from langauto.routes import Route
 from sumo_scenarios.scenario import EgoSpec, PedestrianSpec, Scenario, TrafficSpec
 from sumo_scenarios.sim import DT_S, World
@@ -40,7 +41,7 @@ LMDRIVE_VEHICLES = {"Town01": 120, "Town02": 100, "Town03": 120, "Town04": 200, 
 TIMING_FIELDS = ("wall_s", "steps_per_s")
 # settings that do not change a score: a folder may be resumed with other values
 UNSCORED = ("reps", "record_dir", "wall_timeout_s", "episode_logs", "agent_step_timeout_s",
-            "agent_first_step_timeout_s")
+            "agent_first_step_timeout_s", "video_dir")
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,7 @@ class RunConfig:
     agent_first_step_timeout_s: float = 120.0  # for starting, reset and the first step (a model loads)
     episode_logs: bool = False  # keep each route's per-step log (OUT/episodes/*.jsonl.gz)
     route_seed: int | None = None  # routes generated with this seed instead of the committed files
+    video_dir: str = ""  # write one MP4 per route and repetition here (langauto/video.py)
 
     def __post_init__(self):
         if self.reps < 1 or self.traffic_scale < 0 or self.pedestrians < 0:
@@ -177,6 +179,134 @@ def row_of(log: EpisodeLog, meta: dict, end: dict) -> dict:
     return {**meta, **evaluate(log).as_dict(), **{k: end[k] for k in (*TIMING_FIELDS, "traceback") if k in end}}
 
 
+@dataclass
+class RouteStart:
+    """A started route's fixed parts: what the loop reads each step (shared with ``langauto.gym``)."""
+
+    framed: RouteFrame
+    instructor: Instructor
+    log: EpisodeLog  # empty steps; the loop appends to it
+    max_steps: int  # the route's timeout in steps
+
+
+def start_route(world: World, route: Route, rep: int, sc: Scenario, cfg: RunConfig) -> RouteStart:
+    """After ``world.start()``: the scored waypoints, the instruction timeline and the empty episode log."""
+    framed = route_frame(world, route)
+    nodes = sorted({s.node_id for s in world.plan.steps if s.kind == "junction"})
+    instructor = Instructor(route, cfg.instructions, sc.seed, instruction_context(world))
+    timeline = [{"id": t.id, "family": t.family, "start_s_m": t.start_s_m, "end_s_m": t.end_s_m,
+                 "misleading": t.misleading} for t in instructor.timeline]
+    log = EpisodeLog(route.id, route.town, route.tier, rep, sc.seed, DT_S,
+                     [tuple(w) for w in framed.waypoints.tolist()], list(route.edges), nodes, framed.stop_lines,
+                     timeline=timeline, waypoint_s_m=[float(v) for v in framed.waypoint_s_m])
+    return RouteStart(framed, instructor, log, int(math.ceil(timeout_s(route.length_m) / DT_S)))
+
+
+def open_sensors(world: World, sc: Scenario, rig: str):
+    from sumo_scenarios.sensors.render import Sensors
+    from sumo_scenarios.sensors.rig import PRESETS
+
+    return Sensors(world.files, PRESETS[rig], sc.weather, sc.seed)
+
+
+def checked_control(sent):
+    """The harness's Control from what the agent sent; AgentFailure('invalid_control') if it cannot be one."""
+    from langauto.agents.process import AgentFailure
+
+    try:
+        control, _clamped = check_control(*sent)
+    except InvalidControl as exc:
+        raise AgentFailure("invalid_control", str(exc)) from None
+    return control
+
+
+def step_record(st, shown, sent, control, waypoints: np.ndarray, passed: int) -> StepRecord:
+    """The episode log's line for a step: ``st`` the state after it, ``passed`` the progress there."""
+    xy = np.array([st.ego.x_m, st.ego.y_m])
+    return StepRecord(
+        st.step, st.ego.x_m, st.ego.y_m, st.ego.speed_mps, st.ego.edge_id, st.ego.on_road,
+        tuple({"kind": c.other_kind, "id": c.other_id, **_collision_facts(c, st)} for c in st.collisions),
+        tuple(lp.tls_id for lp in st.red_lights_crossed), shown.id, shown.misleading_index,
+        _lateral(waypoints, passed, xy), st.ego.yaw_rad, tuple(sent), (control.steer, control.throttle, control.brake),
+        shown.text, shown.notice, shown.nav_index, st.time_s)
+
+
+def route_end(waypoints: np.ndarray, passed: int, rec: StepRecord, slow_steps: int) -> str:
+    """Why the route ends after this step ('' if it goes on): completed, route_deviation, agent_blocked."""
+    xy = np.array([rec.x_m, rec.y_m])
+    if completion_pct(waypoints, passed) > COMPLETE_RC and math.hypot(*(xy - waypoints[-1])) < COMPLETE_END_M:
+        return "completed"
+    if deviated(waypoints, passed, xy):
+        return "route_deviation"
+    if slow_steps * DT_S > BLOCKED_S:
+        return "agent_blocked"
+    return ""
+
+
+def finish_log(writer: EpisodeWriter, log: EpisodeLog, log_path: Path, wall_s: float, trace: str = ""
+               ) -> tuple[dict, EpisodeLog]:
+    """Write the end line and read the log back: the row comes from the log as written (rescore gives the same)."""
+    end = {"wall_s": round(wall_s, 2), "steps_per_s": round(len(log.steps) / max(wall_s, 1e-6), 1)}
+    if trace:
+        end["traceback"] = trace
+    writer.end(log.termination, log.crash, end)
+    log, meta, end = read_episode(log_path)
+    return row_of(log, meta, end), log
+
+
+class RunningScore:
+    """RC, IS and DS of the episode so far, after each step: evaluate()'s formula on the log up to now.
+
+    Built from the metrics' own functions; infractions and off-route driving are recomputed only on
+    steps that can change them (a contact, a red light, near a stop line, off the route's edges), so
+    the update after a finished log's last step gives evaluate()'s rc, is and ds (tested).
+    """
+
+    def __init__(self, log: EpisodeLog, waypoints: np.ndarray):
+        self.log, self.waypoints = log, waypoints
+        self.own = set(log.route_edges)
+        self.found: list[Infraction] = []
+        self.off_pct = 0.0
+        self.rc, self.is_, self.ds = 0.0, 1.0, 0.0
+
+    def update(self, passed: int, completed: bool) -> list[Infraction]:
+        """After ``log.steps`` grew by a step at progress ``passed``: the infractions counted at it."""
+        rec = self.log.steps[-1]
+        new: list[Infraction] = []
+        if rec.collisions or rec.red_lights or any(line - 5 <= passed <= line + 5 for line in self.log.stop_lines):
+            before = {(i.kind, i.step, i.other) for i in self.found}
+            self.found = infractions(self.log)
+            new = [i for i in self.found if (i.kind, i.step, i.other) not in before]
+        if rec.edge_id not in self.own:
+            self.off_pct = off_route_pct(self.log)
+        is_ = 1.0
+        for inf in self.found:
+            is_ *= PENALTY[inf.kind]
+        self.is_ = is_ * (1.0 - self.off_pct / 100.0)
+        self.rc = 100.0 if completed else (completion_pct(self.waypoints, passed) if len(self.waypoints) > 1 else 0.0)
+        self.ds = self.rc * self.is_
+        return new
+
+
+def _video_step(video, score: RunningScore, frame, rec: StepRecord, passed: int, end: str, waypoints, rig: str,
+                title: str) -> None:
+    """One frame of ``langauto run --video``: the sensor frame the agent saw, the step's log line, scores.
+    Returns the video, or None once drawing failed (the route drives on without it)."""
+    from langauto.video import Hud
+    from sumo_scenarios.sensors.rig import PRESETS
+
+    try:
+        new = score.update(passed, end == "completed")
+        hud = Hud(rec.time_s, rec.speed_mps, *rec.applied, rec.instruction, rec.notice, rec.misleading_index >= 0,
+                  score.rc, score.is_, score.ds, tuple(i.kind for i in new), title)
+        video.add(video.compose_sensors(frame, hud, waypoints, PRESETS[rig]))
+        return video
+    except Exception as exc:  # a video is never worth a route's score: stop drawing, drive on
+        print(f"warning: {video.path}: video stopped at step {rec.step}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        video.close()
+        return None
+
+
 def run_route(route: Route, rep: int, cfg: RunConfig, log_path: Path | None = None) -> tuple[dict, EpisodeLog]:
     """Drive one route once: the visible loop. Returns (result row, episode log).
 
@@ -192,71 +322,52 @@ def run_route(route: Route, rep: int, cfg: RunConfig, log_path: Path | None = No
         tmp = tempfile.TemporaryDirectory(prefix="langauto-episode-")
         log_path = Path(tmp.name) / "episode.jsonl"
     agent = start_agent(cfg.agent, cfg.agent_options, cfg.agent_step_timeout_s, cfg.agent_first_step_timeout_s)
-    writer = recorder = None
+    writer = recorder = video = None
     try:
         meta = row_meta(route, rep, cfg, agent.access, agent.isolation)
         with World(sc, route=route.edges, start_s_m=route.start_s_m) as world:
             st = world.start()
-            framed = route_frame(world, route)
+            started = start_route(world, route, rep, sc, cfg)
+            framed, instructor, log = started.framed, started.instructor, started.log
             waypoints, wp_s = framed.waypoints, framed.waypoint_s_m
-            nodes = sorted({s.node_id for s in world.plan.steps if s.kind == "junction"})
-            instructor = Instructor(route, cfg.instructions, sc.seed, instruction_context(world))
-            timeline = [{"id": t.id, "family": t.family, "start_s_m": t.start_s_m, "end_s_m": t.end_s_m,
-                         "misleading": t.misleading} for t in instructor.timeline]
-            log = EpisodeLog(route.id, route.town, route.tier, rep, sc.seed, DT_S,
-                             [tuple(w) for w in waypoints.tolist()], list(route.edges), nodes, framed.stop_lines,
-                             timeline=timeline, waypoint_s_m=[float(v) for v in wp_s])
             writer = EpisodeWriter(log_path, log, meta)
             privileged = agent.access == "privileged"
             sensors = None
-            if agent.needs_sensors or cfg.record_dir or cfg.render_sensors:
-                from sumo_scenarios.sensors.render import Sensors
-                from sumo_scenarios.sensors.rig import PRESETS
-
-                sensors = Sensors(world.files, PRESETS[cfg.rig], sc.weather, sc.seed)
+            if agent.needs_sensors or cfg.record_dir or cfg.render_sensors or cfg.video_dir:
+                sensors = open_sensors(world, sc, cfg.rig)
             if cfg.record_dir:
                 from sumo_scenarios.sensors.record import Recorder
 
                 recorder = Recorder(Path(cfg.record_dir) / f"{route.id}_rep{rep}.rrd", name=route.id)
+            if cfg.video_dir:
+                from langauto.video import RouteVideo
+
+                video = RouteVideo(Path(cfg.video_dir) / f"{route.id}_rep{rep}.mp4")
+                score, title = RunningScore(log, waypoints), f"{route.id} rep {rep}  {agent.name}"
             passed, slow, n, trace = 0, 0, len(waypoints), ""
-            max_steps = int(math.ceil(timeout_s(route.length_m) / DT_S))
             try:
                 agent.reset(RouteInfo(route.town, route.weather, secrets.token_hex(8),
                                       framed.plan if privileged else None))
-                for step in range(max_steps):
+                for step in range(started.max_steps):
                     shown = instructor.step(step, float(wp_s[min(passed, n - 1)]), st)
                     frame = sensors.render(st, world.signal_states()) if sensors is not None else None
                     sent = agent.act(observation(agent.access, step, st, shown, frame if agent.needs_sensors
                                                  else None))
-                    try:
-                        control, _clamped = check_control(*sent)
-                    except InvalidControl as exc:
-                        raise AgentFailure("invalid_control", str(exc)) from None
+                    control = checked_control(sent)
                     if recorder is not None:
                         recorder.log(st, frame, control)
                     st = world.step(control)
-                    xy = np.array([st.ego.x_m, st.ego.y_m])
-                    passed = passed_waypoints(waypoints, xy, passed)
-                    rec = StepRecord(
-                        st.step, st.ego.x_m, st.ego.y_m, st.ego.speed_mps, st.ego.edge_id, st.ego.on_road,
-                        tuple({"kind": c.other_kind, "id": c.other_id, **_collision_facts(c, st)}
-                              for c in st.collisions),
-                        tuple(lp.tls_id for lp in st.red_lights_crossed), shown.id, shown.misleading_index,
-                        _lateral(waypoints, passed, xy), st.ego.yaw_rad, tuple(sent),
-                        (control.steer, control.throttle, control.brake), shown.text, shown.notice,
-                        shown.nav_index, st.time_s)
+                    passed = passed_waypoints(waypoints, np.array([st.ego.x_m, st.ego.y_m]), passed)
+                    rec = step_record(st, shown, sent, control, waypoints, passed)
                     log.steps.append(rec)
                     writer.step(rec)
                     slow = slow + 1 if st.ego.speed_mps < 0.1 else 0
-                    if (completion_pct(waypoints, passed) > COMPLETE_RC
-                            and math.hypot(*(xy - waypoints[-1])) < COMPLETE_END_M):
-                        log.termination = "completed"
-                        break
-                    if deviated(waypoints, passed, xy):
-                        log.termination = "route_deviation"
-                        break
-                    if slow * DT_S > 180.0:
-                        log.termination = "agent_blocked"
+                    end = route_end(waypoints, passed, rec, slow)
+                    if video is not None:
+                        video = _video_step(video, score, frame, rec, passed, end, agent.last_waypoints, cfg.rig,
+                                            title)
+                    if end:
+                        log.termination = end
                         break
                 else:
                     log.termination = "timeout"
@@ -269,13 +380,9 @@ def run_route(route: Route, rep: int, cfg: RunConfig, log_path: Path | None = No
             finally:
                 if recorder is not None:
                     recorder.close()
-        wall = time.perf_counter() - t0
-        end = {"wall_s": round(wall, 2), "steps_per_s": round(len(log.steps) / max(wall, 1e-6), 1)}
-        if trace:
-            end["traceback"] = trace
-        writer.end(log.termination, log.crash, end)
-        log, meta, end = read_episode(log_path)  # the row comes from the log as written: rescore gives the same
-        return row_of(log, meta, end), log
+                if video is not None:
+                    video.close()
+        return finish_log(writer, log, log_path, time.perf_counter() - t0, trace)
     finally:
         agent.close()
         if writer is not None:

@@ -3,9 +3,11 @@
 The route's process starts the agent's (a fresh ``python -m langauto.agents.worker``: nothing of the
 World, the runner or the route exists there) and talks to it over a socket pair. Observations go
 out pickled (numpy arrays, strings, floats); answers come back as tagged bytes that the harness
-parses itself, never unpickles: ``C`` + three little-endian doubles, ``K`` (reset done), ``H`` +
-JSON (hello: name and access level), ``I`` + text (an answer that is not a control), ``E`` + text
-(the agent raised). Every answer has a deadline: a hung or dead agent fails its route in seconds.
+parses itself, never unpickles: ``C`` + three little-endian doubles, optionally followed by the
+agent's predicted waypoints (one count byte K in 1..10, then 2K little-endian doubles: (K, 2) ego
+frame, x forward, y left, metres; drawn in videos, never scored), ``K`` (reset done), ``H`` + JSON
+(hello: name and access level), ``I`` + text (an answer that is not a control), ``E`` + text (the
+agent raised). Every answer has a deadline: a hung or dead agent fails its route in seconds.
 """
 
 from __future__ import annotations
@@ -19,11 +21,50 @@ import subprocess
 import sys
 from multiprocessing.connection import Connection
 
+import numpy as np
+
 from langauto.agents import ACCESS_LEVELS, IN_PROCESS, Agent, InvalidControl, Observation, RouteInfo
 from langauto.agents import control_numbers, load_agent
 
 MAX_ANSWER_BYTES = 1 << 16
 CONTROL = struct.Struct("<3d")
+MAX_WAYPOINTS = 10  # an agent's predicted waypoints: at most this many rows
+WAYPOINT_BOUND_M = 500.0  # and every coordinate within this of the ego
+
+
+def waypoints_of(value) -> np.ndarray | None:
+    """An agent's ``last_waypoints`` as a (K, 2) float64 array (ego frame, x forward, y left, metres) if it
+    is one (1 <= K <= MAX_WAYPOINTS, finite, within WAYPOINT_BOUND_M), else None (nothing to draw)."""
+    if value is None:
+        return None
+    try:
+        wp = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    if wp.ndim != 2 or wp.shape[1] != 2 or not 1 <= len(wp) <= MAX_WAYPOINTS:
+        return None
+    if not np.all(np.isfinite(wp)) or np.abs(wp).max() > WAYPOINT_BOUND_M:
+        return None
+    return wp
+
+
+def parse_control(body: bytes) -> tuple[tuple[float, float, float], np.ndarray | None]:
+    """The body of a ``C`` answer: (steer, throttle, brake) and the waypoints sent after them, if any.
+
+    Raises ValueError for anything else: a wrong length, a count outside 1..MAX_WAYPOINTS, a count that
+    does not match the bytes, non-finite or out-of-bound waypoints.
+    """
+    if len(body) == CONTROL.size:
+        return CONTROL.unpack(body), None
+    if len(body) < CONTROL.size + 1:
+        raise ValueError(f"a control of {len(body)} bytes")
+    k = body[CONTROL.size]
+    if not 1 <= k <= MAX_WAYPOINTS or len(body) != CONTROL.size + 1 + 16 * k:
+        raise ValueError(f"a waypoint count of {k} with {len(body) - CONTROL.size - 1} bytes")
+    wp = np.frombuffer(body, dtype="<f8", count=2 * k, offset=CONTROL.size + 1).reshape(k, 2).astype(np.float64)
+    if not np.all(np.isfinite(wp)) or np.abs(wp).max() > WAYPOINT_BOUND_M:
+        raise ValueError("waypoints not finite or beyond the bound")
+    return CONTROL.unpack(body[:CONTROL.size]), wp
 
 
 class AgentFailure(RuntimeError):
@@ -44,6 +85,7 @@ class InProcessAgent:
         self.name = getattr(self.agent, "name", name)
         self.access: str = getattr(self.agent, "access", "sensors")
         self.needs_sensors = bool(getattr(self.agent, "needs_sensors", False))
+        self.last_waypoints: np.ndarray | None = None  # (K, 2) ego frame, from the last act (videos only)
 
     def reset(self, info: RouteInfo) -> None:
         try:
@@ -57,9 +99,11 @@ class InProcessAgent:
         except Exception as exc:
             raise AgentFailure("agent_error", f"{type(exc).__name__}: {exc}") from exc
         try:
-            return control_numbers(answer)
+            numbers = control_numbers(answer)
         except InvalidControl as exc:
             raise AgentFailure("invalid_control", str(exc)) from None
+        self.last_waypoints = waypoints_of(getattr(self.agent, "last_waypoints", None))
+        return numbers
 
     def close(self) -> None:
         pass
@@ -85,6 +129,7 @@ class AgentProcess:
         theirs.close()
         self.conn = Connection(ours.detach())
         self._first = True
+        self.last_waypoints: np.ndarray | None = None  # (K, 2) ego frame, from the last act (videos only)
         tag, body = self._answer(first_step_timeout_s, "starting")
         if tag != b"H":
             self.close()
@@ -110,8 +155,12 @@ class AgentProcess:
         timeout = self.first_step_timeout_s if self._first else self.step_timeout_s
         tag, body = self._answer(timeout, f"step {obs.step}")
         self._first = False
-        if tag == b"C" and len(body) == CONTROL.size:
-            return CONTROL.unpack(body)
+        if tag == b"C":
+            try:
+                control, self.last_waypoints = parse_control(body)
+            except ValueError as exc:
+                raise AgentFailure("agent_error", f"a malformed answer: {exc}") from None
+            return control
         if tag == b"I":
             raise AgentFailure("invalid_control", body.decode("utf-8", "replace")[:300])
         raise AgentFailure("agent_error", self._text(tag, body))

@@ -3,7 +3,8 @@
 Builds the agent, says hello (its name and access level), then answers each request: ``reset``
 with ``K``, ``act`` with ``C`` + three doubles (read from the agent's answer by
 :func:`~langauto.agents.base.control_numbers`; nothing of the answer's own methods runs in the
-harness). An exception in the agent is answered with ``E`` and its traceback's tail.
+harness), followed by the agent's ``last_waypoints`` when it has them (a count byte and 2K doubles,
+see :func:`~langauto.agents.process.waypoints_of`). An exception in the agent is answered with ``E`` and its traceback's tail.
 """
 
 from __future__ import annotations
@@ -19,6 +20,18 @@ import traceback
 from multiprocessing.connection import Connection
 
 CONTROL = struct.Struct("<3d")
+
+
+def pack_answer(answer, agent) -> bytes:
+    """``C`` + (steer, throttle, brake) [+ K + the (K, 2) waypoints] as little-endian doubles."""
+    from langauto.agents.base import control_numbers
+    from langauto.agents.process import waypoints_of
+
+    body = b"C" + CONTROL.pack(*control_numbers(answer))
+    wp = waypoints_of(getattr(agent, "last_waypoints", None))
+    if wp is not None:
+        body += bytes([len(wp)]) + wp.astype("<f8").tobytes()
+    return body
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -49,7 +62,7 @@ def main(argv: list[str]) -> int:
     except Exception as exc:
         conn.send_bytes(b"E" + _error(exc))
         return 1
-    from langauto.agents.base import InvalidControl, control_numbers
+    from langauto.agents.base import InvalidControl
 
     while True:
         try:
@@ -68,7 +81,7 @@ def main(argv: list[str]) -> int:
             conn.send_bytes(b"E" + _error(exc))
             continue
         try:
-            conn.send_bytes(b"C" + CONTROL.pack(*control_numbers(answer)))
+            conn.send_bytes(pack_answer(answer, agent))
         except InvalidControl as exc:
             conn.send_bytes(b"I" + str(exc).encode())
 

@@ -40,6 +40,11 @@ def files(tmp_path_factory):
     (d / "broken.xodr").write_text("<OpenDRIVE><header/><road id='1' junction='-1' length='x'/></OpenDRIVE>")
     (d / "scenario_bad_net.toml").write_text('net = "notnet.net.xml"\n')
     (d / "rundir").mkdir()
+    (d / "notlog.jsonl").write_text("hello\n")
+    (d / "nohead.jsonl").write_text('{"step": 1}\n')
+    (d / "binary.jsonl.gz").write_bytes(bytes(range(256)))
+    (d / "nosteps.jsonl").write_text('{"header": {"route_id": "r"}, "meta": {}}\n')
+    (d / "fake.rrd").write_bytes(b"RRF2")
     return d
 
 
@@ -109,6 +114,19 @@ CASES = [
     (["run", "--out", "{d}/o", "--towns", "Town09"], 2, "--towns"),
     (["run", "--out", "{d}/o", "--tier", "huge"], 2, "--tier"),
     (["run", "--out", "{d}/o", "--routes", "{d}/a_file", "--route-seed", "3"], 2, "not both"),
+    (["run", "--out", "{d}/o", "--video", "yes"], 2, "unrecognized arguments"),
+    # video
+    (["video"], 2, "required"),
+    (["video", "{d}/absent.jsonl.gz"], 2, "no such file"),
+    (["video", "{d}/rundir"], 2, "is a folder"),
+    (["video", "{d}/a_file"], 2, "expected an episode log"),
+    (["video", "{d}/notlog.jsonl", "--out", "{d}/v.avi"], 2, ".mp4"),
+    (["video", "{d}/notlog.jsonl", "--out", "{d}/rundir"], 2, "is a folder"),
+    (["video", "{d}/notlog.jsonl"], 1, "not an episode log"),
+    (["video", "{d}/nohead.jsonl"], 1, "no header line"),
+    (["video", "{d}/binary.jsonl.gz"], 1, "gzip"),
+    (["video", "{d}/nosteps.jsonl"], 1, "not an episode log"),
+    (["video", "{d}/fake.rrd"], 1, "Failed to read RRD"),
     # rescore
     (["rescore", "{d}/absent"], 2, "no such folder"),
     (["rescore", "{d}/rundir"], 2, "no results.jsonl"),

@@ -103,3 +103,77 @@ def test_rescore_reproduces_results_byte_for_byte(tmp_path):
             f.write(json.dumps(line) + "\n")
     assert cli(["rescore", str(out)]) == 1
     assert len(rows) == 4
+
+
+# ------------------------------------------------------------------ the waypoint extension of the wire
+class ConstWaypointsAgent:
+    """Drives nowhere; exposes three predicted waypoints (ego frame) after each control."""
+
+    name, access = "const_waypoints", "sensors"
+
+    def reset(self, info):
+        pass
+
+    def act(self, obs):
+        self.last_waypoints = [[2.0, 0.0], [4.0, 0.5], [6.0, 1.5]] if obs.step % 2 == 0 else [[float("nan"), 0.0]]
+        return 0.0, 0.2, 0.0
+
+
+class MalformedWaypointsAgent:
+    """Replaces its worker's packing to claim 3 waypoints and send one: the harness must reject it."""
+
+    name, access = "malformed_waypoints", "sensors"
+
+    def reset(self, info):
+        pass
+
+    def act(self, obs):
+        import struct
+        import sys
+
+        worker = sys.modules["__main__"]  # the agent owns its process: it can rewrite the worker
+        worker.pack_answer = lambda answer, agent: b"C" + struct.pack("<3d", 0.0, 0.0, 1.0) + bytes([3]) + \
+            struct.pack("<2d", 1.0, 2.0)
+        return 0.0, 0.0, 1.0
+
+
+def test_the_harness_parses_and_bounds_the_waypoints_it_is_sent():
+    import struct
+
+    import numpy as np
+
+    from langauto.agents.process import MAX_WAYPOINTS, parse_control
+
+    control = struct.pack("<3d", 0.1, 0.5, 0.0)
+    assert parse_control(control) == ((0.1, 0.5, 0.0), None)
+    got, wp = parse_control(control + bytes([2]) + struct.pack("<4d", 1.0, 0.0, 2.0, 0.5))
+    assert got == (0.1, 0.5, 0.0) and wp.tolist() == [[1.0, 0.0], [2.0, 0.5]]
+    bad = [control[:-1], control + bytes([0]), control + bytes([2]) + struct.pack("<3d", 1, 2, 3),
+           control + bytes([MAX_WAYPOINTS + 1]) + struct.pack(f"<{2 * MAX_WAYPOINTS + 2}d", *[1.0] * 22),
+           control + bytes([1]) + struct.pack("<2d", float("nan"), 0.0),
+           control + bytes([1]) + struct.pack("<2d", 1e9, 0.0), control + bytes([1]) + struct.pack("<2d", 1, 2) + b"x"]
+    for body in bad:
+        with pytest.raises(ValueError):
+            parse_control(body)
+    assert np.isfinite(wp).all()
+
+
+def test_waypoints_cross_the_process_boundary_as_plain_doubles():
+    from langauto.agents import Observation
+    from langauto.agents.process import AgentProcess
+
+    agent = AgentProcess("tests.langauto.test_integrity:ConstWaypointsAgent")
+    try:
+        assert agent.act(Observation(0, 0.0, 0.0, "go")) == (0.0, 0.2, 0.0)
+        assert agent.last_waypoints.tolist() == [[2.0, 0.0], [4.0, 0.5], [6.0, 1.5]]
+        assert agent.act(Observation(1, 0.1, 0.0, "go")) == (0.0, 0.2, 0.0)
+        assert agent.last_waypoints is None  # the worker sends no waypoints it cannot bound (a NaN here)
+    finally:
+        agent.close()
+
+
+def test_a_malformed_waypoint_answer_fails_the_route():
+    row, log = run_route(town01_tiny()[0], 0, RunConfig(agent=T.replace("agents_for_tests", "test_integrity") +
+                                                          "MalformedWaypointsAgent"))
+    assert row["status"].startswith("Failed - agent error: a malformed answer: a waypoint count of 3")
+    assert len(log.steps) == 0
