@@ -14,7 +14,8 @@ $(BIN)/.installed: pyproject.toml
 install: $(BIN)/.installed
 
 demo: install
-	$(BIN)/langauto run --agent expert --tier tiny --towns Town01 Town02 --reps 1 --workers 2 --out out/demo
+	$(BIN)/langauto run --agent expert --tier tiny --towns Town01 Town02 --reps 1 --workers 2 --out out/demo/expert
+	$(BIN)/langauto run --agent bevdriver --tier tiny --towns Town01 Town02 --reps 1 --workers 2 --out out/demo/bevdriver
 
 test: install
 	$(BIN)/python -m pytest -q

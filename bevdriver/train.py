@@ -154,13 +154,28 @@ def _collate(items: list[dict]) -> dict:
     return out
 
 
+def paired(batch: list[int], index: list[tuple[int, int]], within: int, seed: int, step: int) -> list[int]:
+    """Replace the second half of ``batch`` by a frame of the same episode at most ``within`` steps from
+    each of the first half, so the temporal contrastive loss has positives in every batch (random
+    frames of a large dataset almost never lie 10 frames apart)."""
+    gen = torch.Generator().manual_seed(seed * 100003 + step + 7)
+    half = (len(batch) + 1) // 2
+    out = batch[:half]
+    for i in batch[:half][: len(batch) - half]:
+        d = int(torch.randint(1, within + 1, (1,), generator=gen)) * (1 if torch.rand(1, generator=gen) < 0.5 else -1)
+        j = i + d if 0 <= i + d < len(index) and index[i + d][0] == index[i][0] else i - d
+        out.append(j if 0 <= j < len(index) and index[j][0] == index[i][0] else i)
+    return out
+
+
 class _Batches(torch.utils.data.Sampler):
-    def __init__(self, n: int, cfg: TrainConfig, start: int):
-        self.n, self.cfg, self.start = n, cfg, start
+    def __init__(self, n: int, cfg: TrainConfig, start: int, index: list | None = None, within: int = 10):
+        self.n, self.cfg, self.start, self.index, self.within = n, cfg, start, index, within
 
     def __iter__(self):
         for step in range(self.start, self.cfg.steps):
-            yield order(self.n, self.cfg.batch_size, self.cfg.seed, step)
+            batch = order(self.n, self.cfg.batch_size, self.cfg.seed, step)
+            yield paired(batch, self.index, self.within, self.cfg.seed, step) if self.index else batch
 
     def __len__(self) -> int:
         return self.cfg.steps - self.start
@@ -315,7 +330,8 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     model.train()
     if heads is not None:
         heads.train()
-    loader = DataLoader(dataset, batch_sampler=_Batches(len(dataset), cfg, start), collate_fn=_collate,
+    pairs = (dataset.index, model.cfg.pretrain.contrast_pos_frames) if cfg.stage == "encoder" else (None, 10)
+    loader = DataLoader(dataset, batch_sampler=_Batches(len(dataset), cfg, start, *pairs), collate_fn=_collate,
                         num_workers=cfg.workers if cfg.stage != "pipeline" else 0,
                         worker_init_fn=_single_thread, generator=torch.Generator().manual_seed(cfg.seed))
     bar = _bar(cfg.steps, f"{cfg.stage}", progress, initial=start)

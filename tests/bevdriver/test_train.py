@@ -40,6 +40,17 @@ def test_windows_have_per_frame_targets(data):
     assert "[x]" not in item["instruction"] and item["instruction"]
 
 
+def test_encoder_batches_pair_frames_close_in_time():
+    from bevdriver.train import order, paired
+
+    index = [(e, s) for e in range(3) for s in range(200)]  # (episode, step), as FrameDataset.index
+    for step in range(20):
+        batch = paired(order(len(index), 16, 0, step), index, 10, 0, step)
+        assert len(batch) == 16
+        for a, b in zip(batch[:8], batch[8:]):  # each of the second half sits near one of the first
+            assert index[a][0] == index[b][0] and 1 <= abs(index[a][1] - index[b][1]) <= 10
+
+
 def test_encoder_stage_logs_and_writes_a_small_checkpoint(encoder_run):
     out, ckpt = encoder_run
     rows = [json.loads(x) for x in (out / "train_log.jsonl").read_text().splitlines()]
