@@ -139,7 +139,7 @@ class ExpertAgent(Agent):
         line is waiting for us."""
         path_xy, path_s = self.info.path_xy, self.info.path_s_m
         keep = (path_s >= a - 1.0) & (path_s <= b + self.params.length_m / 2)
-        seg, seg_s = path_xy[keep], path_s[keep]
+        seg = path_xy[keep]
         if len(seg) < 2:
             return True
         e = st.ego

@@ -10,14 +10,6 @@ from bevdriver.encoder import BEVEncoder, rasterize_lidar
 from bevdriver.pretrain_heads import PretrainHeads, light_index, pretrain_loss, temporal_contrastive_loss
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
 def test_config_from_dict_overrides_and_rejects():
     cfg = BEVDriverConfig.from_dict({"encoder": {"image_hw": [120, 160]}, "llm": {"lora_r": 8}, "history": 20})
     assert cfg.encoder.image_hw == (120, 160) and cfg.llm.lora_r == 8 and cfg.history == 20

@@ -13,14 +13,6 @@ from bevdriver.text import default_tokenizer
 SMALL = LLMConfig(hidden=64, layers=2, heads=2, kv_heads=2, intermediate=128, vocab_size=1024, max_positions=128)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
 @pytest.fixture(scope="module")
 def corpus() -> list[str]:
     return build_corpus(seed=0, n_routes=200)

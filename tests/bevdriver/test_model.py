@@ -14,14 +14,6 @@ from bevdriver.model import BEVDriver, parameter_counts
 TEXT = "At the next traffic light, please turn left."
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
 @pytest.fixture(scope="module")
 def model() -> BEVDriver:
     return BEVDriver(TINY)

@@ -12,14 +12,6 @@ from bevdriver.config import TINY
 from bevdriver.qformer import BEVQFormer, minilm_dir
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
 @pytest.fixture(scope="module")
 def qformer() -> BEVQFormer:
     torch.manual_seed(0)
