@@ -31,6 +31,8 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from sumo_scenarios.configs import from_known
+
 STAGES = ("encoder", "pipeline", "end_to_end")
 
 
@@ -74,11 +76,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"TrainConfig: unknown key {unknown[0]!r} (expected one of {', '.join(sorted(names))})")
-        return cls(**d)
+        return from_known(cls, d, "TrainConfig")
 
 
 # ------------------------------------------------------------------------------------------- data

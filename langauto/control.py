@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sumo_scenarios.configs import from_known
 from sumo_scenarios.ego import Control, EgoParams
 
 
@@ -87,11 +88,7 @@ class PIDConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "PIDConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"unknown PIDConfig key {unknown[0]!r} (known: {sorted(names)})")
-        return cls(**d)
+        return from_known(cls, d, "PIDConfig")
 
 
 LMDRIVE_PID = PIDConfig(turn_n=40, speed_n=40)  # LMDrive's released controller

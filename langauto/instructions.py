@@ -9,13 +9,13 @@ scenario's events and from traffic-light changes. Everything is drawn from seede
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import random
 from dataclasses import dataclass
 
 from langauto import language as L
 from langauto.routes import Manoeuvre, Route
+from sumo_scenarios.configs import from_known
 
 
 @dataclass(frozen=True)
@@ -39,11 +39,7 @@ class InstructionConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "InstructionConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown instruction keys {sorted(unknown)} (known: {sorted(known)})")
-        return cls(**d)
+        return from_known(cls, d, "instruction")
 
 
 PRESETS = {"langauto": InstructionConfig(), "no_mislead": InstructionConfig(misleading_prob=0.0)}

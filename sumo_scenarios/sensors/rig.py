@@ -7,10 +7,11 @@ left camera at -60 in CARLA's clockwise yaw is +60 here).
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+
+from sumo_scenarios.configs import from_known
 
 
 @dataclass(frozen=True)
@@ -90,11 +91,7 @@ class RigConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "RigConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown rig keys: {sorted(unknown)} (known: {sorted(known)})")
-        return cls(**d)
+        return from_known(cls, d, "rig")
 
 
 def lmdrive(size: int = 224) -> RigConfig:

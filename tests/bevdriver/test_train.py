@@ -105,3 +105,12 @@ def test_the_agent_drives_at_the_sensors_level_through_the_runner(data, encoder_
     assert row["access"] == "sensors" and row["isolation"] == "process" and row["agent"] == "bevdriver"
     assert not row["status"].startswith(("Failed - agent", "Failed - crash", "Failed - invalid")), row["status"]
     assert len(log.steps) > 50
+
+
+def test_train_config_rejects_unknown_keys_and_bad_values():
+    assert TrainConfig.from_dict({"steps": 5}) == dataclasses.replace(TrainConfig(), steps=5)
+    with pytest.raises(ValueError, match="stepz"):
+        TrainConfig.from_dict({"stepz": 5})
+    for bad in ({"stage": "nope"}, {"history": 41}, {"batch_size": 0}, {"qformer": "half"}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            TrainConfig(**bad)
