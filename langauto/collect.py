@@ -214,7 +214,9 @@ def _clips(instructor: Instructor, shown_log: list, cfg: CollectConfig, route_do
 
     A navigation clip runs from the frame its instruction first shows to the frame before the next
     one takes over; ``completed`` says whether it ended because the instruction was done (the next
-    one came, or the route was finished) rather than by the 20 s cap or the episode's end.
+    one came, or the route was finished) rather than by the 20 s cap or the episode's end;
+    ``shown_end``: the last frame the instruction was shown (past ``end`` when the cap cut the clip),
+    so training windows can cover every frame an agent would see with that instruction.
     """
     clips, notices = [], []
     n = len(shown_log)
@@ -240,7 +242,7 @@ def _clips(instructor: Instructor, shown_log: list, cfg: CollectConfig, route_do
             inst = instructor.timeline[idx]
             text, iid, family = inst.text, inst.id, inst.family
         clips.append({"start": k0, "end": end - 1, "text": text, "id": iid, "family": family, "misleading": False,
-                      "completed": ended and k1 <= cap})
+                      "completed": ended and k1 <= cap, "shown_end": k1 - 1})
     k = 0
     lo, hi = cfg.misleading_clip_frames
     while k < n:
