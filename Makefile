@@ -27,8 +27,8 @@ bench: install
 # The reference recipe: from nothing to a trained BEVDriver-tiny checkpoint on 2 CPU cores (see README).
 TINY_TOWNS ?= Town01 Town02 Town03 Town04 Town06 Town07 Town10
 TINY_DATA ?= data/tiny
-ENC_STEPS ?= 3000
-PIPE_STEPS ?= 3000
+ENC_STEPS ?= 2500
+PIPE_STEPS ?= 3500
 train-tiny: install
 	test -f $(TINY_DATA)/llm/pretrain.json || $(BIN)/bevdriver build-llm $(TINY_DATA)/llm --steps 300
 	$(BIN)/langauto collect --split train --towns $(TINY_TOWNS) --count 1 --workers 2 --quiet --out $(TINY_DATA)/train

@@ -58,6 +58,9 @@ class TrainConfig:
     grad_clip: float = 1.0
     save_every: int = 100
     log_every: int = 10
+    turn_repeat: int = 3  # stages 2-3: a window whose last frame turns (|y| > 1 m at 2.5 s) is drawn this often
+    end_repeat: int = 3  # ... a window ending where its instruction is done (the completion target)
+    still_keep: int = 3  # ... of the windows standing still (< 0.3 m in 2.5 s), one in this many is used
     seed: int = 0
     threads: int = 2  # torch threads for training (no other process competes with it)
     workers: int = 1  # DataLoader processes
@@ -66,7 +69,7 @@ class TrainConfig:
         if self.stage not in STAGES:
             raise ValueError(f"stage: expected one of {STAGES}, got {self.stage!r}")
         for name in ("steps", "batch_size", "history", "clip_stride", "lidar_points", "save_every", "log_every",
-                     "threads"):
+                     "threads", "turn_repeat", "end_repeat", "still_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
         if self.qformer not in ("query", "all"):
@@ -81,10 +84,12 @@ class TrainConfig:
 
 # ------------------------------------------------------------------------------------------- data
 class WindowDataset(Dataset):
-    """Training windows over a dataset's clips: each ends every ``stride`` frames of a clip and at its
-    end, and holds up to ``history`` frames from the clip's start on (as the agent's history, which
-    starts afresh at each new instruction). Frames come as cached BEV tokens (``features``: episode
-    folder name -> (frames, S, d) float16 tensor and the frame steps) or, without, as sensor inputs."""
+    """Training windows over a dataset's clips: each ends every ``stride`` frames of the span its
+    instruction was shown (``shown_end``: past a clip's 20 s cap, as an agent keeps seeing it) and at
+    the span's end, and holds up to ``history`` frames from the clip's start on (as the agent's
+    history, which starts afresh at each new instruction). Frames come as cached BEV tokens
+    (``features``: episode folder name -> (frames, S, d) float16 tensor and the frame steps) or,
+    without, as sensor inputs."""
 
     def __init__(self, root: Path, history: int, stride: int, lidar_points: int, features: dict | None = None):
         from bevdriver import data as BD
@@ -95,13 +100,24 @@ class WindowDataset(Dataset):
         self.items: list[tuple[Path, dict, int]] = []
         for ep_dir in BD._episodes(Path(root)):
             for clip in json.loads((ep_dir / "clips.json").read_text())["clips"]:
-                ends = list(range(clip["start"] + stride - 1, clip["end"], stride)) + [clip["end"]]
+                last = clip.get("shown_end", clip["end"])
+                ends = list(range(clip["start"] + stride - 1, last, stride)) + [last]
                 for end in ends:
                     if D.frame_dir(ep_dir, end).exists():
                         self.items.append((ep_dir, clip, end))
 
     def __len__(self) -> int:
         return len(self.items)
+
+    def kinds(self) -> list[str]:
+        """Each window's kind, from its last frame: end (its instruction done there), turn (|y| > 1 m
+        2.5 s ahead), still (< 0.3 m driven in 2.5 s) or plain."""
+        out = []
+        for ep_dir, clip, end in self.items:
+            wp = self.D.waypoint_targets(self.D.read_measurements(self.D.frame_dir(ep_dir, end))["future_waypoints"])
+            out.append("end" if end == clip["end"] and clip.get("completed", True) else
+                       "turn" if abs(float(wp[-1, 1])) > 1.0 else "still" if float(abs(wp[-1]).max()) < 0.3 else "plain")
+        return out
 
     def __getitem__(self, i: int) -> dict:
         ep_dir, clip, end = self.items[i]
@@ -136,6 +152,20 @@ class WindowDataset(Dataset):
                 "valid": valid, "instruction": clip["text"]}
 
 
+def pool_of(kinds: list[str], cfg: TrainConfig) -> list[int]:
+    """The windows one epoch draws from: turn and end windows repeated, all but one in ``still_keep``
+    of the still ones left out (kept ones spread evenly); plain ones once."""
+    pool, still = [], 0
+    for i, kind in enumerate(kinds):
+        if kind == "still":
+            still += 1
+            if (still - 1) % cfg.still_keep == 0:
+                pool.append(i)
+        else:
+            pool.extend([i] * {"turn": cfg.turn_repeat, "end": cfg.end_repeat}.get(kind, 1))
+    return pool
+
+
 def order(n: int, batch_size: int, seed: int, step: int) -> list[int]:
     """The sample indices of training step ``step``: epochs of seeded permutations, batches in turn."""
     per_epoch = max(1, n // batch_size)
@@ -167,12 +197,14 @@ def paired(batch: list[int], index: list[tuple[int, int]], within: int, seed: in
 
 
 class _Batches(torch.utils.data.Sampler):
-    def __init__(self, n: int, cfg: TrainConfig, start: int, index: list | None = None, within: int = 10):
-        self.n, self.cfg, self.start, self.index, self.within = n, cfg, start, index, within
+    """Step k's batch: ``order`` over ``pool`` (sample ids, default all), paired in time when ``index``."""
+
+    def __init__(self, pool: list[int], cfg: TrainConfig, start: int, index: list | None = None, within: int = 10):
+        self.pool, self.cfg, self.start, self.index, self.within = pool, cfg, start, index, within
 
     def __iter__(self):
         for step in range(self.start, self.cfg.steps):
-            batch = order(self.n, self.cfg.batch_size, self.cfg.seed, step)
+            batch = [self.pool[i] for i in order(len(self.pool), self.cfg.batch_size, self.cfg.seed, step)]
             yield paired(batch, self.index, self.within, self.cfg.seed, step) if self.index else batch
 
     def __len__(self) -> int:
@@ -323,13 +355,14 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
         dataset = WindowDataset(data, cfg.history, cfg.clip_stride, cfg.lidar_points, feats)
     else:
         dataset = WindowDataset(data, cfg.history, cfg.clip_stride, cfg.lidar_points)
-    if len(dataset) < cfg.batch_size:
-        raise ValueError(f"{data}: {len(dataset)} training samples, fewer than one batch of {cfg.batch_size}")
+    pool = list(range(len(dataset))) if cfg.stage == "encoder" else pool_of(dataset.kinds(), cfg)
+    if len(pool) < cfg.batch_size:
+        raise ValueError(f"{data}: {len(pool)} training samples, fewer than one batch of {cfg.batch_size}")
     model.train()
     if heads is not None:
         heads.train()
     pairs = (dataset.index, model.cfg.pretrain.contrast_pos_frames) if cfg.stage == "encoder" else (None, 10)
-    loader = DataLoader(dataset, batch_sampler=_Batches(len(dataset), cfg, start, *pairs), collate_fn=_collate,
+    loader = DataLoader(dataset, batch_sampler=_Batches(pool, cfg, start, *pairs), collate_fn=_collate,
                         num_workers=cfg.workers if cfg.stage != "pipeline" else 0,
                         worker_init_fn=_single_thread, generator=torch.Generator().manual_seed(cfg.seed))
     bar = _bar(cfg.steps, f"{cfg.stage}", progress, initial=start)
@@ -368,6 +401,8 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     if bar is not None:
         bar.close()
     plot_log(log_file, out / "loss.png")
+    if cfg.stage != "encoder":  # the closed loop keeps the window it was trained on (LLM positions seen)
+        model.cfg = dataclasses.replace(model.cfg, history=cfg.history)
     ckpt = save_checkpoint(model, out / "checkpoint", cfg.lidar_points,
                            extra={"trained": {"stage": cfg.stage, "steps": cfg.steps, "data": stamp["data"]}})
     return ckpt

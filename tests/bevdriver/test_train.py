@@ -40,6 +40,27 @@ def test_windows_have_per_frame_targets(data):
     assert "[x]" not in item["instruction"] and item["instruction"]
 
 
+def test_windows_cover_every_frame_an_instruction_was_shown(data):
+    ds = WindowDataset(data, 8, 8, 1024)
+    for ep_dir, clip, end in ds.items:
+        assert clip["start"] <= end <= clip.get("shown_end", clip["end"])
+    last = {(ep.name, c["start"]): e for ep, c, e in ds.items}
+    assert all(e == c.get("shown_end", c["end"]) for ep, c, _ in ds.items for e in [last[(ep.name, c["start"])]])
+    kinds = ds.kinds()
+    assert len(kinds) == len(ds) and set(kinds) <= {"end", "turn", "still", "plain"} and "end" in kinds
+    for (ep_dir, clip, end), kind in zip(ds.items, kinds):  # completion windows are exactly the done ends
+        assert (kind == "end") == (end == clip["end"] and clip["completed"])
+
+
+def test_the_sampling_pool_repeats_turns_and_ends_and_thins_standing():
+    from bevdriver.train import pool_of
+
+    cfg = TrainConfig(turn_repeat=3, end_repeat=2, still_keep=3)
+    kinds = ["plain", "turn", "still", "still", "still", "still", "end"]
+    assert pool_of(kinds, cfg) == [0, 1, 1, 1, 2, 5, 6, 6]
+    assert pool_of(kinds, TrainConfig(turn_repeat=1, end_repeat=1, still_keep=1)) == list(range(7))
+
+
 def test_encoder_batches_pair_frames_close_in_time():
     from bevdriver.train import order, paired
 
@@ -73,6 +94,7 @@ def test_pipeline_resumes_after_a_kill_to_the_same_weights(data, encoder_run, tm
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert not any(k.startswith("encoder.") and not torch.equal(a[k], torch.load(
         encoder_run[1] / "weights.pt", weights_only=True)[k]) for k in a if k.startswith("encoder."))  # frozen
+    assert load_checkpoint(whole)[0].cfg.history == cfg.history  # the closed loop keeps the trained window
     steps = [json.loads(x)["step"] for x in (tmp_path / "b" / "train_log.jsonl").read_text().splitlines()]
     assert steps == [1, 2, 3, 4, 5, 6]  # no step logged twice
     with pytest.raises(ValueError, match="another configuration"):

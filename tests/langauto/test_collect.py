@@ -57,8 +57,8 @@ def test_clip_index_has_real_instructions(dataset):
     assert clips and all(2 <= (c["end"] - c["start"] + 1) / 10 <= 20 for c in clips)
     assert clips[0]["id"] == 60 and clips[0]["completed"]  # "start driving", done when the first instruction came
     nav = [c for c in clips if not c["misleading"]]
-    assert all(c["shown_end"] >= c["end"] and (c["shown_end"] == c["end"]) == c["completed"] or not c["completed"]
-               for c in nav)  # shown_end: the last frame shown, past end only where the 20 s cap cut the clip
+    assert all(c["shown_end"] >= c["end"] for c in nav)  # the last frame shown: past end where the 20 s cap cut
+    assert all(c["shown_end"] == c["end"] for c in nav if c["completed"])
     assert all(a["shown_end"] < b["start"] for a, b in zip(nav, nav[1:]))
     assert all("[x]" not in c["text"] and "{" not in c["text"] for c in clips)
 
