@@ -28,6 +28,9 @@ class EncoderConfig:
     image_backbone: str = "resnet18"  # resnet18 | resnet50, over the four cameras (shared weights)
     image_width: float = 0.25  # channel multiplier of the camera ResNet (1.0 = torchvision's)
     image_hw: tuple[int, int] = (96, 128)  # (H, W) the cameras are resized to inside the model
+    # imagenet: fixed ImageNet mean/std | per_image: each camera image standardised per channel over its
+    # own pixels (a weather's global brightness / contrast / tint taken out before the backbone)
+    image_norm: str = "imagenet"
     lidar_width: float = 0.25  # channel multiplier of the LiDAR ResNet-18
     lidar_cell_m: float = 0.5  # BEV raster cell size
     lidar_ahead_m: float = 28.0  # raster extent: x in [-behind, ahead), y in [-side, side)
@@ -45,6 +48,8 @@ class EncoderConfig:
     def __post_init__(self):
         if self.image_backbone not in ("resnet18", "resnet50"):
             raise ValueError(f"encoder.image_backbone: {self.image_backbone!r} is not resnet18 or resnet50")
+        if self.image_norm not in ("imagenet", "per_image"):
+            raise ValueError(f"encoder.image_norm: {self.image_norm!r} is not imagenet or per_image")
         if 20 % self.bev_grid:
             raise ValueError(f"encoder.bev_grid: {self.bev_grid} does not divide the 20 x 20 detection grid")
         if self.d_model % self.heads:
@@ -185,7 +190,9 @@ def _build(cls, d: dict, base, prefix: str):
     return cls(**kwargs)
 
 
-TINY = BEVDriverConfig()
+# tiny standardises each image: a from-scratch encoder trained on 18 weathers otherwise fell apart on
+# held-out ones (open-loop ADE 0.91 m on training weathers, 2.15 m on held-out; constant speed: 0.9)
+TINY = BEVDriverConfig(encoder=EncoderConfig(image_norm="per_image"))
 PAPER = BEVDriverConfig(
     encoder=EncoderConfig(image_backbone="resnet50", image_width=1.0, image_hw=(224, 224), lidar_width=1.0,
                           lidar_cell_m=0.25, d_model=256, layers=6, heads=8, ffn=2048, bev_grid=20),

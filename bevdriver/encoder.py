@@ -53,11 +53,16 @@ def rasterize_lidar(points: torch.Tensor, cfg: EncoderConfig) -> torch.Tensor:
     return torch.cat([hist, peak.view(b, 1, h, w)], dim=1)  # (B, 3, H, W)
 
 
-def normalize_images(rgb: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
-    """(N, 3, H, W) uint8 -> (N, 3, h, w) float, ImageNet-normalised and resized to ``hw``."""
+def normalize_images(rgb: torch.Tensor, hw: tuple[int, int], mode: str = "imagenet") -> torch.Tensor:
+    """(N, 3, H, W) uint8 -> (N, 3, h, w) float resized to ``hw``: ImageNet-normalised (``imagenet``) or
+    each image's channels standardised over its own pixels (``per_image``)."""
     x = rgb.float() / 255.0  # (N, 3, H, W)
     if tuple(x.shape[-2:]) != tuple(hw):
         x = F.interpolate(x, size=hw, mode="bilinear", align_corners=False)  # (N, 3, h, w)
+    if mode == "per_image":
+        mean = x.mean(dim=(2, 3), keepdim=True)  # (N, 3, 1, 1)
+        std = x.std(dim=(2, 3), keepdim=True).clamp(min=1.0 / 255.0)  # (N, 3, 1, 1) a flat image stays finite
+        return (x - mean) / std
     mean = x.new_tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
     std = x.new_tensor(IMAGENET_STD).view(1, 3, 1, 1)
     return (x - mean) / std
@@ -101,7 +106,7 @@ class BEVEncoder(nn.Module):
         'front_tokens': (B, d, h/32, w/32) encoder outputs at the front camera's cells}."""
         b, ncam = rgb.shape[:2]
         d, (gh, gw) = self.cfg.d_model, self.image_grid
-        img = normalize_images(rgb.flatten(0, 1), self.cfg.image_hw)  # (B*4, 3, h, w)
+        img = normalize_images(rgb.flatten(0, 1), self.cfg.image_hw, self.cfg.image_norm)  # (B*4, 3, h, w)
         feats = self.image.features(img)  # 4 maps, the last (B*4, C, gh, gw)
         cam = self.image_proj(feats[3]).flatten(2).transpose(1, 2)  # (B*4, gh*gw, d)
         cam = cam.view(b, ncam, gh * gw, d) + self.image_pos + self.sensor_emb[:ncam, None, :]  # (B, 4, gh*gw, d)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from bevdriver.config import PAPER, TINY, BEVDriverConfig
+from bevdriver.config import PAPER, TINY, BEVDriverConfig, EncoderConfig
 from bevdriver.encoder import BEVEncoder, rasterize_lidar
 from bevdriver.pretrain_heads import PretrainHeads, light_index, pretrain_loss, temporal_contrastive_loss
 
@@ -90,3 +90,19 @@ def test_temporal_contrastive_prefers_near_frames_close():
     bad = torch.stack([a, b, a, a])
     assert temporal_contrastive_loss(good, episode, frame) < temporal_contrastive_loss(bad, episode, frame)
     assert float(temporal_contrastive_loss(good, torch.tensor([0, 1, 2, 3]), frame)) == 0.0  # no positives
+
+
+def test_per_image_normalisation_takes_out_a_weathers_brightness_and_contrast():
+    from bevdriver.encoder import normalize_images
+
+    g = torch.Generator().manual_seed(0)
+    img = torch.randint(60, 160, (2, 3, 24, 32), generator=g).float()  # (N, 3, H, W)
+    dim = (img * 0.5 + 20).round().to(torch.uint8)  # darker, flatter: a dusk or fog
+    a, b = normalize_images(img.to(torch.uint8), (24, 32), "per_image"), normalize_images(dim, (24, 32), "per_image")
+    assert a.shape == (2, 3, 24, 32) and (a - b).abs().max() < 0.05  # the same up to rounding
+    assert (normalize_images(img.to(torch.uint8), (24, 32)) - normalize_images(dim, (24, 32))).abs().max() > 1.0
+    flat = normalize_images(torch.full((1, 3, 8, 8), 7, dtype=torch.uint8), (8, 8), "per_image")
+    assert torch.isfinite(flat).all() and flat.abs().max() == 0
+    assert TINY.encoder.image_norm == "per_image" and PAPER.encoder.image_norm == "imagenet"
+    with pytest.raises(ValueError, match="image_norm"):
+        EncoderConfig(image_norm="hdr")
