@@ -145,8 +145,9 @@ def route_frame(world: World, route: Route) -> RouteFrame:
     waypoints, wp_s = path.xy[keep], path.s_m[keep]
     lines = stop_lines(world, waypoints)
     spans = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "junction")
+    changes = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "change")
     plan = RoutePlan(route.id, route.length_m, path.xy, path.s_m, route.start_s_m, route.end_s_m, spans,
-                     tuple(float(wp_s[k]) for k in lines))
+                     tuple(float(wp_s[k]) for k in lines), changes)
     return RouteFrame(waypoints, wp_s, lines, plan)
 
 

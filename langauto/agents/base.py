@@ -40,6 +40,7 @@ class RoutePlan:
     end_s_m: float
     junction_spans_m: tuple[tuple[float, float], ...] = ()  # route stretches inside junctions
     stop_lines_s_m: tuple[float, ...] = ()  # route positions of stop lines (stop-controlled approaches)
+    lane_change_spans_m: tuple[tuple[float, float], ...] = ()  # route stretches moving into another lane
 
 
 @dataclass(frozen=True)

@@ -73,8 +73,9 @@ class ExpertAgent(Agent):
                 self.stopped_at[line] = self.stopped_at.get(line, 0) + 1
                 if self.stopped_at[line] > 15:  # a full stop held for 1.5 s
                     self.done_stops.add(line)
+        changing = any(a <= s <= b for a, b in self.info.lane_change_spans_m)
         inside = self._in_junction(s)
-        gap = self._gap(st, s, committed=inside)
+        gap = self._gap(st, s, committed=inside or changing)
         if gap is not None:
             target = min(target, self._stop_for(gap - 4.0))
         for a, b in self.info.junction_spans_m:  # do not block the box: enter only when it can be crossed
@@ -91,8 +92,38 @@ class ExpertAgent(Agent):
                 if e.speed_mps < 0.3:
                     self.waited_s[a] = waited + 0.1
             break
+        for a, b in self.info.lane_change_spans_m:  # start a lane change only into a free lane: never stop
+            if not (0.0 < a - s < 15.0):             # half-way across it, where neither lane's drivers see us
+                continue
+            waited = self.waited_s.get(a, 0.0)
+            if not self._change_clear(st, a, b, 3.0 if waited < 20.0 else 1.5):
+                target = min(target, self._stop_for(a - s - 1.0))
+                if e.speed_mps < 0.3:
+                    self.waited_s[a] = waited + 0.1
+            break
         throttle, brake = speed_control(target, e.speed_mps, self.params)
         return Control(steer, throttle, brake)
+
+    def _change_clear(self, st, a: float, b: float, horizon_s: float) -> bool:
+        """No vehicle is, or within ``horizon_s`` will be (straight-line prediction), on the target lane's
+        part of a lane change [a, b]: its second half and 10 m on."""
+        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        seg = path_xy[(path_s >= (a + b) / 2) & (path_s <= b + 10.0)]
+        if len(seg) == 0:
+            return True
+        e = st.ego
+        for o in st.actors:
+            if o.kind == "pedestrian" or math.hypot(o.x_m - e.x_m, o.y_m - e.y_m) > 60.0:
+                continue
+            reach = e.width_m / 2 + o.width_m / 2 + 0.5
+            vx, vy = o.speed_mps * math.cos(o.yaw_rad), o.speed_mps * math.sin(o.yaw_rad)
+            for t in np.arange(0.0, horizon_s + 0.01, 0.5):
+                for f in (-o.length_m / 2, o.length_m / 2):  # its rear and front
+                    px = o.x_m + vx * t + f * math.cos(o.yaw_rad)
+                    py = o.y_m + vy * t + f * math.sin(o.yaw_rad)
+                    if np.min(np.hypot(seg[:, 0] - px, seg[:, 1] - py)) < reach:
+                        return False
+        return True
 
     def _stop_for(self, distance_m: float) -> float:
         """The speed from which we can still stop within ``distance_m`` at the comfortable deceleration."""

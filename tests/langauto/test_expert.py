@@ -60,3 +60,32 @@ def test_a_follower_in_the_next_lane_does_not_stop_it():
 
 def test_a_standing_car_ahead_in_the_lane_stops_it():
     assert act(fresh(20.0), ego_at(20.0, 6.0), car(28.0, 0.0, 0.0, 0.0)).brake > 0.3
+
+
+# a route that moves one lane left (3.5 m) between 40 m and 55 m, no junction
+_Y = 1.75 * (1.0 - np.cos(np.pi * np.clip((np.arange(0.0, 201.0) - 40.0) / 15.0, 0.0, 1.0)))  # smooth
+CHANGE = RoutePlan("c", 190.0, np.stack([np.arange(0.0, 201.0), _Y], axis=1), np.arange(0.0, 201.0), 5.0, 195.0,
+                   lane_change_spans_m=((40.0, 55.0),))
+
+
+def changer(x: float) -> ExpertAgent:
+    agent = ExpertAgent()
+    agent.reset(RouteInfo("Town06", "ClearNoon", "", CHANGE))
+    agent.progress.s_m = x
+    return agent
+
+
+def test_it_starts_a_lane_change_only_into_a_free_lane():
+    assert act(changer(37.0), ego_at(37.0, 4.0)).brake == 0.0  # nobody there: on it goes
+    standing = car(58.0, 3.5, 0.0, 0.0)  # stopped in the target lane just past the change
+    assert act(changer(37.0), ego_at(37.0, 4.0), standing).brake > 0.3  # waits in its own lane
+    closing = car(33.0, 3.5, 0.0, 12.0)  # beside it in the target lane, faster: there within 3 s
+    assert act(changer(37.0), ego_at(37.0, 4.0), closing).brake > 0.3
+    gone = car(90.0, 3.5, 0.0, 12.0)  # far ahead and faster: not in the way
+    assert act(changer(37.0), ego_at(37.0, 4.0), gone).brake == 0.0
+
+
+def test_half_way_across_it_does_not_stop_for_a_predicted_car():
+    coming = car(30.0, 3.5, 0.0, 12.0)  # would reach our path, but is not in it now
+    c = act(changer(48.0), EgoState(48.0, 2.0, 0.2, 4.0, 0.0, 0.0, 4.9, 2.1, "a_b", 0, 48.0, True), coming)
+    assert c.brake == 0.0
