@@ -23,7 +23,11 @@ class TimedBEVDriver(BEVDriverAgent):
     """BEVDriver with a stopwatch; ``hold`` shows the model one fixed instruction (history fills to 40)."""
 
     def __init__(self, checkpoint: str | None = None, out: str = "", hold: bool = True):
+        import dataclasses
+
         super().__init__(checkpoint)
+        # the issue's target is set at the paper's 40-frame window, whatever window the checkpoint keeps
+        self.model.cfg = dataclasses.replace(self.model.cfg, history=40)
         self.out, self.hold, self.rows = out, hold, []
 
     def act(self, obs):
