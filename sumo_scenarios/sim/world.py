@@ -80,7 +80,9 @@ class World:
                           "--step-length", f"{DT_S}", "--seed", str(scenario.seed),
                           "--collision.check-junctions", "true", "--collision.action", "warn",
                           "--collision.mingap-factor", "0",  # a collision is touching, not a short gap
-                          "--time-to-teleport", "120", "--ignore-route-errors", "true",
+                          # longer than the benchmark's 180 s "agent blocked" rule: SUMO never teleports an
+                          # ego that stands in front of a junction (it did at 120 s: the ego left SUMO)
+                          "--time-to-teleport", "200", "--ignore-route-errors", "true",
                           "--no-step-log", "true", "--no-warnings", "true", "--xml-validation", "never",
                           "--pedestrian.model", "striping", "--max-depart-delay", "20"]
         self.route_path: RoutePath | None = None
@@ -257,6 +259,8 @@ class World:
             raise WorldError(f"SUMO step {self.step_index} failed: {exc}") from None
         self.step_index += 1
         self._sub = libsumo.vehicle.getSubscriptionResults(EGO_ID)
+        if not self._sub:  # SUMO removed or teleported its ego vehicle: nothing after this step is real
+            raise WorldError(f"SUMO step {self.step_index}: the ego's SUMO vehicle is gone (teleported or arrived)")
         self.traffic.top_up()
         self._sync_route()
         t = self.step_index * DT_S
@@ -278,7 +282,10 @@ class World:
         """
         m, half = self.motion, self.params.length_m / 2
         fx, fy = m.x_m + half * math.cos(m.yaw_rad), m.y_m + half * math.sin(m.yaw_rad)  # SUMO: front bumper
-        libsumo.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, sumo_angle(m.yaw_rad), keepRoute=1 if self._on_route else 2)
+        try:
+            libsumo.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, sumo_angle(m.yaw_rad), keepRoute=1 if self._on_route else 2)
+        except libsumo.TraCIException as exc:  # SUMO no longer has its ego vehicle (removed, arrived)
+            raise WorldError(f"SUMO step {self.step_index}: could not place the ego: {exc}") from None
         self._front = (fx, fy)
 
     def _sync_route(self) -> None:

@@ -242,3 +242,26 @@ def test_running_down_a_pedestrian_is_a_pedestrian_collision(library):
             if hits:
                 break
         assert hits and hits[0].other_kind == "pedestrian"
+
+
+def test_an_ego_standing_longer_than_sumos_teleport_wait_stays_in_the_world():
+    # the benchmark calls an agent blocked after 180 s; SUMO must not take the ego away before that
+    sc = loads_scenario(BUSY.format(seed=3).replace("vehicles = 40", "vehicles = 0").replace("count = 30", "count = 0")
+                        .replace("duration_s = 20", "duration_s = 200"))
+    with World(sc) as world:
+        st = world.start()
+        for _ in range(1500):  # 150 s standing still
+            st = world.step(Control(brake=1.0))
+        assert st.ego.speed_mps == 0.0 and st.ego.edge_id == "c00_b1"
+
+
+def test_the_ego_leaving_sumo_is_a_clear_world_error():
+    import libsumo
+
+    sc = loads_scenario(BUSY.format(seed=3).replace("vehicles = 40", "vehicles = 0").replace("count = 30", "count = 0"))
+    with World(sc) as world:
+        world.start()
+        world.step(Control(throttle=0.3))
+        libsumo.vehicle.remove("ego")  # as an arrival would
+        with pytest.raises(WorldError, match="could not place the ego"):
+            world.step(Control(throttle=0.3))
