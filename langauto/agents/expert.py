@@ -211,7 +211,9 @@ class ExpertAgent(Agent):
         """Path distance to the nearest actor that is, or will soon be, in the ego's corridor.
 
         Actors behind the ego's centre are followers: stopping for them helps nobody. Once ``committed``
-        (inside a junction) only vehicles that are in the corridor now count: it clears the box."""
+        (inside a junction, or half-way through a lane change) only actors in the corridor now count,
+        walkers too: it clears the box (standing in it for walkers still to come, the expert was walked
+        into on the crossings)."""
         path_xy, path_s = self.info.path_xy, self.info.path_s_m
         ahead = np.flatnonzero((path_s > s - 1.0) & (path_s < s + 35.0))
         if len(ahead) == 0:
@@ -226,7 +228,7 @@ class ExpertAgent(Agent):
             d0 = np.hypot(pts[:, 0] - a.x_m, pts[:, 1] - a.y_m)
             if path_s[ahead[int(np.argmin(d0))]] < s and d0.min() < 4.0:
                 continue  # beside or behind the ego: a follower
-            predict = a.speed_mps > 0.3 and not (committed and a.kind != "pedestrian")
+            predict = a.speed_mps > 0.3 and not committed
             for t in (0.0, 0.7, 1.4, 2.1) if predict else (0.0,):
                 px, py = a.x_m + vx * t, a.y_m + vy * t
                 d = np.hypot(pts[:, 0] - px, pts[:, 1] - py)

@@ -89,3 +89,13 @@ def test_half_way_across_it_does_not_stop_for_a_predicted_car():
     coming = car(30.0, 3.5, 0.0, 12.0)  # would reach our path, but is not in it now
     c = act(changer(48.0), EgoState(48.0, 2.0, 0.2, 4.0, 0.0, 0.0, 4.9, 2.1, "a_b", 0, 48.0, True), coming)
     assert c.brake == 0.0
+
+
+def test_inside_the_junction_it_stops_only_for_a_walker_on_its_path_now():
+    def walker(x, y, speed):
+        return Actor("p1", "pedestrian", x, y, math.pi / 2, speed, 0.5, 0.5)
+
+    coming = walker(52.0, -3.0, 1.3)  # about to step onto the exit crossing: it clears the box first
+    assert act(fresh(46.0), ego_at(46.0, 4.0), coming).brake == 0.0
+    on_it = walker(52.0, 0.3, 1.3)  # on the path right ahead
+    assert act(fresh(46.0), ego_at(46.0, 4.0), on_it).brake > 0.3
