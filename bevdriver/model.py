@@ -152,9 +152,10 @@ class BEVDriver(nn.Module):
         return self.heads(h, speed.to(dev).float())
 
     def loss(self, out: dict, waypoints: torch.Tensor, completed: torch.Tensor,
-             frame_mask: torch.Tensor | None = None, waypoint_mask: torch.Tensor | None = None
-             ) -> tuple[torch.Tensor, dict]:
-        """L1(waypoints) + w * CE(completion) over real frames.
+             frame_mask: torch.Tensor | None = None, waypoint_mask: torch.Tensor | None = None,
+             lateral: str = "l1") -> tuple[torch.Tensor, dict]:
+        """L1(waypoints) + w * CE(completion) over real frames; ``lateral="l2"``: the lateral (y) error
+        squared instead (the mean rather than the median of an uncertain turn: L1 left y at 0).
         waypoints: (B, T, 5, 2) per-frame targets (``waypoint_mask`` (B, T) says which exist, default
         ``frame_mask``) or (B, 5, 2) = the targets of each clip's last real frame (ClipDataset's).
         completed: (B, T) long, 1 where the instruction is done."""
@@ -162,12 +163,15 @@ class BEVDriver(nn.Module):
         b, t = logits.shape[:2]
         fm = (torch.ones(b, t, dtype=torch.bool) if frame_mask is None else frame_mask.bool()).to(pred.device)  # (B, T)
         waypoints = waypoints.to(pred.device).float()  # (B, T, K, 2) or (B, K, 2)
+        def err(d: torch.Tensor) -> torch.Tensor:  # (..., K, 2) -> (..., K, 2) elementwise
+            return torch.stack([d[..., 0].abs(), d[..., 1].abs() if lateral == "l1" else d[..., 1] ** 2], -1)
+
         if waypoints.dim() == 3:
             last = fm.sum(1) - 1  # (B,)
-            l1 = (pred[torch.arange(b, device=pred.device), last] - waypoints).abs().mean()
+            l1 = err(pred[torch.arange(b, device=pred.device), last] - waypoints).mean()
         else:
             wm = (fm if waypoint_mask is None else waypoint_mask.bool().to(pred.device)).float()  # (B, T)
-            l1 = ((pred - waypoints).abs().mean((-1, -2)) * wm).sum() / wm.sum().clamp(min=1)
+            l1 = (err(pred - waypoints).mean((-1, -2)) * wm).sum() / wm.sum().clamp(min=1)
         ce = F.cross_entropy(logits[fm], completed.to(pred.device).long()[fm])  # over the (F, 2) real frames
         total = l1 + self.cfg.heads.w_completion * ce
         return total, {"waypoints_l1": l1.item(), "completion_ce": ce.item()}

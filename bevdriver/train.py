@@ -47,6 +47,8 @@ class TrainConfig:
     clip_stride: int = 8  # a training window ends every this many frames of a clip (and at its end)
     lidar_points: int = 4096
     qformer: str = "query"  # query: the Q-Former's query side trained, MiniLM's text side kept | all
+    lateral_loss: str = "l1"  # l1 (the paper's L1 on both coordinates) | l2: the lateral error squared
+    llm_train: str = "lora"  # lora: the LoRA adapters only (the paper's) | full: every LLM weight (a small LLM)
     lr: float = 1e-4  # pipeline; the encoder stage uses encoder_lr / backbone_lr
     min_lr: float = 1e-5
     warmup_lr: float = 1e-6
@@ -72,6 +74,10 @@ class TrainConfig:
                      "threads", "turn_repeat", "end_repeat", "still_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.lateral_loss not in ("l1", "l2"):
+            raise ValueError(f"lateral_loss: expected l1 or l2, got {self.lateral_loss!r}")
+        if self.llm_train not in ("lora", "full"):
+            raise ValueError(f"llm_train: expected lora or full, got {self.llm_train!r}")
         if self.qformer not in ("query", "all"):
             raise ValueError(f"qformer: expected query or all, got {self.qformer!r}")
         if self.history > 40:
@@ -292,7 +298,7 @@ def build(cfg: TrainConfig, init: str | None):
         wd = cfg.encoder_weight_decay
     else:
         model.set_trainable(encoder=cfg.stage == "end_to_end", qformer=True if cfg.qformer == "all" else "query",
-                            llm="lora", heads=True)
+                            llm=cfg.llm_train, heads=True)
         groups = [{"params": [p for p in model.parameters() if p.requires_grad], "peak": cfg.lr}]
         wd = cfg.weight_decay
     opt = torch.optim.AdamW([{"params": g["params"], "lr": g["peak"]} for g in groups], weight_decay=wd)
@@ -314,7 +320,7 @@ def loss_of(cfg: TrainConfig, model, heads, batch: dict) -> tuple[torch.Tensor, 
     else:
         out = model(batch["rgb"], batch["lidar"], batch["speed"], batch["instruction"], valid)
     wmask = valid[..., None] & batch["waypoint_valid"]  # (B, T, 5)
-    total, parts = model.loss(out, batch["waypoints"], batch["completed"], valid, wmask.all(-1))
+    total, parts = model.loss(out, batch["waypoints"], batch["completed"], valid, wmask.all(-1), cfg.lateral_loss)
     return total, parts
 
 

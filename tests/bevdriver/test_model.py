@@ -148,3 +148,16 @@ def test_history_window_and_instruction_change(model):
     with torch.no_grad():
         alone = model(c["rgb"][:, 3:], c["lidar"][:, 3:], c["speed"][:, 3:], ["Turn right."])
     np.testing.assert_allclose(wp_reset, alone["waypoints"][0, 0].numpy(), atol=1e-4)
+
+
+def test_lateral_l2_squares_only_the_lateral_error(model):
+    pred = torch.zeros(1, 2, 5, 2)  # (B, T, K, 2)
+    target = torch.zeros(1, 2, 5, 2)
+    target[..., 0], target[..., 1] = 2.0, -3.0  # 2 m forward error, 3 m lateral error on every waypoint
+    out = {"waypoints": pred, "completion_logits": torch.zeros(1, 2, 2)}
+    done = torch.zeros(1, 2, dtype=torch.long)
+    l1, parts = model.loss(out, target, done)
+    l2, parts2 = model.loss(out, target, done, lateral="l2")
+    ce = 0.2 * float(torch.log(torch.tensor(2.0)))  # CE of equal logits, weighted
+    assert parts["waypoints_l1"] == pytest.approx((2 + 3) / 2) and float(l1) == pytest.approx(2.5 + ce, rel=1e-5)
+    assert parts2["waypoints_l1"] == pytest.approx((2 + 9) / 2) and float(l2) == pytest.approx(5.5 + ce, rel=1e-5)

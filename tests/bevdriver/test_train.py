@@ -133,6 +133,7 @@ def test_train_config_rejects_unknown_keys_and_bad_values():
     assert TrainConfig.from_dict({"steps": 5}) == dataclasses.replace(TrainConfig(), steps=5)
     with pytest.raises(ValueError, match="stepz"):
         TrainConfig.from_dict({"stepz": 5})
-    for bad in ({"stage": "nope"}, {"history": 41}, {"batch_size": 0}, {"qformer": "half"}):
+    for bad in ({"stage": "nope"}, {"history": 41}, {"batch_size": 0}, {"qformer": "half"}, {"lateral_loss": "l3"},
+                {"llm_train": "some"}, {"turn_repeat": 0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             TrainConfig(**bad)
