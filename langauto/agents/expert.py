@@ -221,9 +221,14 @@ class ExpertAgent(Agent):
         pts = path_xy[ahead]
         e = st.ego
         best = None
+        c, sn = math.cos(e.yaw_rad), math.sin(e.yaw_rad)
         for a in st.actors:
             if math.hypot(a.x_m - e.x_m, a.y_m - e.y_m) > 45.0:
                 continue
+            if a.kind == "pedestrian":  # a walker inside our footprint walked into us: it waits for us to go
+                lon, lat = c * (a.x_m - e.x_m) + sn * (a.y_m - e.y_m), -sn * (a.x_m - e.x_m) + c * (a.y_m - e.y_m)
+                if abs(lon) < e.length_m / 2 + 0.2 and abs(lat) < e.width_m / 2 + 0.2:
+                    continue
             vx, vy = a.speed_mps * math.cos(a.yaw_rad), a.speed_mps * math.sin(a.yaw_rad)
             d0 = np.hypot(pts[:, 0] - a.x_m, pts[:, 1] - a.y_m)
             if path_s[ahead[int(np.argmin(d0))]] < s and d0.min() < 4.0:

@@ -99,3 +99,10 @@ def test_inside_the_junction_it_stops_only_for_a_walker_on_its_path_now():
     assert act(fresh(46.0), ego_at(46.0, 4.0), coming).brake == 0.0
     on_it = walker(52.0, 0.3, 1.3)  # on the path right ahead
     assert act(fresh(46.0), ego_at(46.0, 4.0), on_it).brake > 0.3
+
+
+def test_a_walker_already_inside_its_footprint_does_not_hold_it_forever():
+    stuck = Actor("p1", "pedestrian", 46.8, 0.3, math.pi / 2, 0.0, 0.5, 0.5)  # SUMO walked it into our box
+    assert act(fresh(46.0), ego_at(46.0, 0.0), stuck).brake == 0.0  # it drives off: standing deadlocks both
+    ahead = Actor("p1", "pedestrian", 50.0, 0.3, math.pi / 2, 0.0, 0.5, 0.5)  # in front of the bumper
+    assert act(fresh(46.0), ego_at(46.0, 0.0), ahead).brake > 0.3
