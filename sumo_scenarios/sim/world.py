@@ -80,9 +80,7 @@ class World:
                           "--step-length", f"{DT_S}", "--seed", str(scenario.seed),
                           "--collision.check-junctions", "true", "--collision.action", "warn",
                           "--collision.mingap-factor", "0",  # a collision is touching, not a short gap
-                          # longer than the benchmark's 180 s "agent blocked" rule: SUMO never teleports an
-                          # ego that stands in front of a junction (it did at 120 s: the ego left SUMO)
-                          "--time-to-teleport", "200", "--ignore-route-errors", "true",
+                          "--time-to-teleport", "120", "--ignore-route-errors", "true",
                           "--no-step-log", "true", "--no-warnings", "true", "--xml-validation", "never",
                           "--pedestrian.model", "striping", "--max-depart-delay", "20"]
         self.route_path: RoutePath | None = None

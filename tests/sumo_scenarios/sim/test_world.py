@@ -245,7 +245,8 @@ def test_running_down_a_pedestrian_is_a_pedestrian_collision(library):
 
 
 def test_an_ego_standing_longer_than_sumos_teleport_wait_stays_in_the_world():
-    # the benchmark calls an agent blocked after 180 s; SUMO must not take the ego away before that
+    # the benchmark calls an agent blocked after 180 s; SUMO's gridlock teleport (120 s) leaves the ego, which
+    # it does not drive, where it is (a background car standing as long would be teleported)
     sc = loads_scenario(BUSY.format(seed=3).replace("vehicles = 40", "vehicles = 0").replace("count = 30", "count = 0")
                         .replace("duration_s = 20", "duration_s = 200"))
     with World(sc) as world:
