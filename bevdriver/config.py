@@ -73,6 +73,7 @@ class PretrainConfig:
     w_segmentation: float = 0.6
     w_light: float = 0.1
     w_contrastive: float = 0.2
+    w_road: float = 0.0  # the BEV road-layout CE (not the paper's: 0 leaves it out)
     use_light_loss: bool = True  # False: the paper's end-to-end ablation trains without it
     focal_alpha: float = 0.9  # the paper's values
     focal_gamma: float = 5.0

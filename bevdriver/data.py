@@ -28,6 +28,7 @@ before the clip's start are not used), padded at the end to ``history`` frames w
   ``langauto.dataset.LIGHT_CLASSES`` (red, yellow, green, none; an unlit light is none);
   ``stop_sign``, ``junction``: int64 0/1
 - ``semantic``: (H, W) uint8 CARLA class ids of the front camera (``.long()`` for the loss)
+- ``road``: (20, 20) int64 road layout of the detection area (:func:`road_grid`, from the birdview)
 - ``episode``, ``frame``: int64, the episode's index in ``episodes`` and the frame's step (for the
   temporal contrastive loss: frames of one episode, near or far in steps)
 """
@@ -42,6 +43,39 @@ from torch.utils.data import Dataset
 
 from langauto import dataset as D
 from langauto.dataset import CAMERAS, WAYPOINT_STEPS, FrameArrays  # noqa: F401  (re-exported)
+
+
+ROAD_CLASSES = ("other", "road", "road_line", "sidewalk")  # the road-layout target's classes
+
+
+def road_grid(birdview, span_m: float = 40.0, ahead_m: float = 28.0) -> torch.Tensor:
+    """The road layout of the detection area (18 m ahead to 2 m behind, 10 m each side: 20 x 20 cells
+    of 1 m, row 0 farthest ahead, column 0 farthest left, as the detection grid) from a birdview
+    (S, S) of CARLA class ids (rows ahead -> behind, columns left -> right, ``span_m`` across, reaching
+    ``ahead_m`` ahead, centred across: the rigs' 160 px x 0.25 m): (20, 20) int64 index into ``ROAD_CLASSES``, a cell
+    being road_line if any of its pixels is a marking, else its most frequent of road (vehicles on it
+    count as road), sidewalk, other."""
+    from sumo_scenarios.sensors.semantic import ROAD, ROAD_LINE, SIDEWALK, VEHICLE
+
+    bev = torch.as_tensor(birdview).long()  # (S, S)
+    size = bev.shape[0]
+    resolution_m = span_m / size
+    px = int(round(1.0 / resolution_m))  # pixels per 1 m cell
+    r0 = int(round((ahead_m - 18.0) / resolution_m))
+    c0 = int(round((size * resolution_m / 2 - 10.0) / resolution_m))
+    crop = bev[r0:r0 + 20 * px, c0:c0 + 20 * px]  # (20 px, 20 px)
+    if px < 1 or abs(px * resolution_m - 1.0) > 1e-6 or crop.shape != (20 * px, 20 * px):
+        raise ValueError(f"birdview {tuple(bev.shape)} does not cover the 20 x 20 m detection area")
+    cls = torch.zeros_like(crop)  # other
+    cls[(crop == ROAD) | (crop == VEHICLE)] = 1
+    cls[crop == ROAD_LINE] = 2
+    cls[crop == SIDEWALK] = 3
+    cells = cls.view(20, px, 20, px).permute(0, 2, 1, 3).reshape(20, 20, px * px)  # (20, 20, px*px)
+    counts = torch.stack([(cells == k).sum(-1) for k in range(len(ROAD_CLASSES))], -1)  # (20, 20, 4)
+    out = counts[..., [0, 1, 3]].argmax(-1)  # (20, 20) most frequent of other / road / sidewalk
+    out = torch.tensor([0, 1, 3])[out]
+    out[counts[..., 2] > 0] = 2  # a marking anywhere in the cell
+    return out
 
 
 def frame_inputs(frame: FrameArrays, lidar_points: int) -> dict[str, torch.Tensor]:
@@ -133,4 +167,5 @@ class FrameDataset(Dataset):
                 "stop_sign": torch.tensor(int(meas["is_stop_sign_present"])),
                 "junction": torch.tensor(int(meas["is_junction"])),
                 "semantic": torch.from_numpy(D.read_semantic(folder, self.semantic_camera)),  # (H, W) uint8
+                "road": road_grid(D.read_birdview(folder)),  # (20, 20) int64 ROAD_CLASSES
                 "episode": torch.tensor(e), "frame": torch.tensor(step)}

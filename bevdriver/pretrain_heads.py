@@ -12,8 +12,13 @@
 - temporal contrastive (SupCon form) on the frame token: frames of one episode at most 10 frames
   apart are positives, more than 50 apart (or from another episode) negatives, the rest ignored.
 
-Total = 0.3 det + 0.6 seg + 0.1 light + 0.2 contrastive (``PretrainConfig``; ``use_light_loss``
-False drops the light term, the paper's end-to-end ablation).
+- road layout (not the paper's; ``w_road`` 0 by default): CE over ``bevdriver.data.ROAD_CLASSES``
+  for each 1 m cell of the detection area (the birdview's road, markings, sidewalk), each BEV token
+  decoding its block, as the detection grid: it makes the BEV tokens say where the lanes and the
+  junction are, which no other target does.
+
+Total = 0.3 det + 0.6 seg + 0.1 light + 0.2 contrastive (+ w_road road) (``PretrainConfig``;
+``use_light_loss`` False drops the light term, the paper's end-to-end ablation).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import torch.nn.functional as F
 from bevdriver.config import LIGHT_CLASSES, NUM_SEMANTIC_CLASSES, EncoderConfig, PretrainConfig
 
 DET_GRID, DET_CHANNELS = 20, 7
+ROAD_CLASSES = 4  # bevdriver.data.ROAD_CLASSES: other, road, road_line, sidewalk
 
 
 class PSPHead(nn.Module):
@@ -56,10 +62,12 @@ class PretrainHeads(nn.Module):
         self.light = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, len(LIGHT_CLASSES)))
         self.segmentation = PSPHead(front_channels + d, cfg.seg_hidden, NUM_SEMANTIC_CLASSES)
         self.contrast = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, cfg.contrast_dim))
+        self.road = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, self.block ** 2 * ROAD_CLASSES))
 
     def forward(self, tokens: torch.Tensor, aux: dict) -> dict:
         """tokens (B, G*G + 2, d) and ``aux`` from ``BEVEncoder(..., return_aux=True)`` ->
-        detection (B, 20, 20, 7), light_logits (B, 4), seg_logits (B, 23, h/8, w/8), embedding (B, e)."""
+        detection (B, 20, 20, 7), light_logits (B, 4), seg_logits (B, 23, h/8, w/8), embedding (B, e),
+        road_logits (B, 4, 20, 20)."""
         b, g, s = tokens.shape[0], self.enc.bev_grid, self.block
         grid = self.detection(tokens[:, :g * g])  # (B, G*G, s*s*7)
         det = grid.view(b, g, g, s, s, DET_CHANNELS).permute(0, 1, 3, 2, 4, 5).reshape(b, DET_GRID, DET_GRID, -1)
@@ -67,8 +75,10 @@ class PretrainHeads(nn.Module):
         s8 = aux["front_s8"]  # (B, C8, h8, w8)
         ctx = F.interpolate(aux["front_tokens"], size=s8.shape[-2:], mode="bilinear", align_corners=False)
         seg = self.segmentation(torch.cat([s8, ctx], dim=1))  # (B, 23, h8, w8)
+        road = self.road(tokens[:, :g * g]).view(b, g, g, s, s, ROAD_CLASSES)  # (B, G, G, s, s, 4)
+        road = road.permute(0, 5, 1, 3, 2, 4).reshape(b, ROAD_CLASSES, DET_GRID, DET_GRID)  # (B, 4, 20, 20)
         return {"detection": det, "light_logits": self.light(tokens[:, -2]), "seg_logits": seg,
-                "embedding": self.contrast(tokens[:, -1])}
+                "embedding": self.contrast(tokens[:, -1]), "road_logits": road}
 
 
 def detection_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -113,7 +123,8 @@ def temporal_contrastive_loss(emb: torch.Tensor, episode: torch.Tensor, frame: t
 
 def pretrain_loss(out: dict, targets: dict, cfg: PretrainConfig) -> tuple[torch.Tensor, dict]:
     """targets: detection (B, 20, 20, 7) float, light (B,) long (LIGHT_CLASSES index), seg (B, H, W) long,
-    episode (B,) long and frame (B,) long (for the contrastive term). Returns (total, {name: value})."""
+    episode (B,) long and frame (B,) long (for the contrastive term), road (B, 20, 20) long (when
+    ``w_road`` > 0). Returns (total, {name: value})."""
     parts = {"detection": detection_loss(out["detection"], targets["detection"]),
              "segmentation": segmentation_loss(out["seg_logits"], targets["seg"], cfg.focal_alpha, cfg.focal_gamma),
              "contrastive": temporal_contrastive_loss(out["embedding"], targets["episode"], targets["frame"],
@@ -124,6 +135,9 @@ def pretrain_loss(out: dict, targets: dict, cfg: PretrainConfig) -> tuple[torch.
     if cfg.use_light_loss:
         parts["light"] = F.cross_entropy(out["light_logits"], targets["light"].long())
         total = total + cfg.w_light * parts["light"]
+    if cfg.w_road > 0:
+        parts["road"] = F.cross_entropy(out["road_logits"], targets["road"].long())  # (B, 4, 20, 20) vs (B, 20, 20)
+        total = total + cfg.w_road * parts["road"]
     return total, {k: float(v.detach()) for k, v in parts.items()}
 
 

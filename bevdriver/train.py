@@ -47,6 +47,7 @@ class TrainConfig:
     clip_stride: int = 8  # a training window ends every this many frames of a clip (and at its end)
     lidar_points: int = 4096
     qformer: str = "query"  # query: the Q-Former's query side trained, MiniLM's text side kept | all
+    road_weight: float = 0.0  # stage 1 from a preset: the weight of the BEV road-layout loss (0: the paper's four)
     lateral_loss: str = "l1"  # l1 (the paper's L1 on both coordinates) | l2: the lateral error squared
     llm_train: str = "lora"  # lora: the LoRA adapters only (the paper's) | full: every LLM weight (a small LLM)
     lr: float = 1e-4  # pipeline; the encoder stage uses encoder_lr / backbone_lr
@@ -74,6 +75,8 @@ class TrainConfig:
                      "threads", "turn_repeat", "end_repeat", "still_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.road_weight < 0:
+            raise ValueError(f"road_weight: expected >= 0, got {self.road_weight}")
         if self.lateral_loss not in ("l1", "l2"):
             raise ValueError(f"lateral_loss: expected l1 or l2, got {self.lateral_loss!r}")
         if self.llm_train not in ("lora", "full"):
@@ -284,6 +287,8 @@ def build(cfg: TrainConfig, init: str | None):
         mcfg = PRESETS[cfg.preset]
         if cfg.llm_path:
             mcfg = dataclasses.replace(mcfg, llm=dataclasses.replace(mcfg.llm, path=str(Path(cfg.llm_path).resolve())))
+        if cfg.road_weight:
+            mcfg = dataclasses.replace(mcfg, pretrain=dataclasses.replace(mcfg.pretrain, w_road=cfg.road_weight))
         model = BEVDriver(mcfg)
     heads = None
     if cfg.stage == "encoder":
@@ -311,7 +316,7 @@ def loss_of(cfg: TrainConfig, model, heads, batch: dict) -> tuple[torch.Tensor, 
     if cfg.stage == "encoder":
         tokens, aux = model.encoder(batch["rgb"], batch["lidar"], return_aux=True)  # (B, S, d)
         out = heads(tokens, aux)
-        targets = {"detection": batch["detection"], "light": batch["light_state"],
+        targets = {"detection": batch["detection"], "light": batch["light_state"], "road": batch["road"],
                    "seg": batch["semantic"].long(), "episode": batch["episode"], "frame": batch["frame"]}
         return pretrain_loss(out, targets, model.cfg.pretrain)
     valid = batch["valid"]

@@ -13,7 +13,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from bevdriver.data import ClipDataset, FrameDataset, frame_inputs  # noqa: E402
+from bevdriver.data import ClipDataset, FrameDataset, frame_inputs, road_grid  # noqa: E402
 from langauto import dataset as D  # noqa: E402
 from langauto.collect import future_positions, write_frame_record  # noqa: E402
 from sumo_scenarios.sensors.labels import Labels  # noqa: E402
@@ -124,6 +124,7 @@ def test_frame_dataset_gives_the_encoder_labels(episode):
         assert item["light_state"].item() == D.light_class(fr.labels.light_state)
         assert item["stop_sign"].item() == fr.labels.stop_sign and item["junction"].item() == fr.labels.junction
         assert torch.equal(item["semantic"], torch.from_numpy(fr.cameras["front"].semantic))
+        assert torch.equal(item["road"], road_grid(fr.labels.bev))  # (20, 20) from the recorded birdview
         assert (item["episode"].item(), item["frame"].item()) == (0, k)
         live = frame_inputs(D.live_frame({c: fr.cameras[c].rgb for c in D.CAMERAS}, fr.lidar), 128)
         assert torch.equal(item["rgb"], live["rgb"]) and torch.equal(item["lidar"], live["lidar"])

@@ -106,3 +106,38 @@ def test_per_image_normalisation_takes_out_a_weathers_brightness_and_contrast():
     assert TINY.encoder.image_norm == "per_image" and PAPER.encoder.image_norm == "imagenet"
     with pytest.raises(ValueError, match="image_norm"):
         EncoderConfig(image_norm="hdr")
+
+
+def test_road_layout_target_and_head():
+    import dataclasses
+
+    from bevdriver.data import ROAD_CLASSES, road_grid
+    from sumo_scenarios.sensors.semantic import ROAD, ROAD_LINE, SIDEWALK, VEHICLE
+
+    bev = torch.zeros(160, 160, dtype=torch.uint8)  # the default rig: 0.25 m, 28 m ahead, 20 m each side
+    bev[:, 76:84] = ROAD  # a 2 m road straight ahead, centred on the ego
+    bev[:, 79] = ROAD_LINE  # its centre marking
+    bev[:, 84:92] = SIDEWALK  # a sidewalk right of it
+    bev[60:64, 72:76] = VEHICLE  # a car on the road's left edge
+    grid = road_grid(bev)
+    assert grid.shape == (20, 20) and grid.dtype == torch.int64
+    assert ROAD_CLASSES[grid[5, 9]] == "road_line" and ROAD_CLASSES[grid[5, 10]] == "road"  # cols 9/10: y 1..0 / 0..-1
+    assert ROAD_CLASSES[grid[5, 11]] == "sidewalk" and ROAD_CLASSES[grid[5, 0]] == "other"
+    assert ROAD_CLASSES[grid[5, 8]] == "road"  # the car stands on it: road underneath
+    with pytest.raises(ValueError, match="detection area"):
+        road_grid(torch.zeros(60, 60, dtype=torch.uint8))  # 0.67 m pixels: no whole cell
+
+    enc = BEVEncoder(TINY.encoder)
+    heads = PretrainHeads(TINY.encoder, TINY.pretrain, enc.front_channels)
+    tokens, aux = enc(torch.randint(0, 256, (1, 4, 3, 120, 160), dtype=torch.uint8), torch.randn(1, 256, 4), return_aux=True)
+    tokens = torch.zeros_like(tokens).requires_grad_(True)
+    out = heads(tokens, aux)
+    assert out["road_logits"].shape == (1, 4, 20, 20)
+    out["road_logits"][0, :, 5, 13].sum().backward()  # cell (5, 13) lies in token (1, 3) of the 5 x 5 grid
+    assert (tokens.grad[0].abs().sum(-1) > 0).nonzero().flatten().tolist() == [1 * 5 + 3]
+    targets = {"detection": torch.zeros(1, 20, 20, 7), "light": torch.tensor([3]), "road": grid[None],
+               "seg": torch.zeros(1, 120, 160, dtype=torch.long), "episode": torch.tensor([0]), "frame": torch.tensor([0])}
+    assert "road" not in pretrain_loss(heads(tokens, aux), targets, TINY.pretrain)[1]  # the paper's four by default
+    with_road = dataclasses.replace(TINY.pretrain, w_road=0.5)
+    total, parts = pretrain_loss(heads(tokens, aux), targets, with_road)
+    assert parts["road"] > 0 and torch.isfinite(total)

@@ -84,6 +84,12 @@ def test_encoder_stage_logs_and_writes_a_small_checkpoint(encoder_run):
     assert stored and all(k.startswith("encoder.") for k in stored)  # nothing else changed: nothing else stored
 
 
+def test_encoder_stage_with_the_road_layout_loss(data, tmp_path):
+    train(TrainConfig(stage="encoder", steps=2, save_every=2, road_weight=0.5, **SMALL), data, tmp_path, progress=False)
+    rows = [json.loads(x) for x in (tmp_path / "train_log.jsonl").read_text().splitlines()]
+    assert all(r["road"] > 0 for r in rows)
+
+
 def test_pipeline_resumes_after_a_kill_to_the_same_weights(data, encoder_run, tmp_path):
     cfg = TrainConfig(stage="pipeline", steps=6, save_every=100, **SMALL)
     whole = train(cfg, data, tmp_path / "a", init=str(encoder_run[1]), progress=False)
@@ -134,6 +140,6 @@ def test_train_config_rejects_unknown_keys_and_bad_values():
     with pytest.raises(ValueError, match="stepz"):
         TrainConfig.from_dict({"stepz": 5})
     for bad in ({"stage": "nope"}, {"history": 41}, {"batch_size": 0}, {"qformer": "half"}, {"lateral_loss": "l3"},
-                {"llm_train": "some"}, {"turn_repeat": 0}):
+                {"llm_train": "some"}, {"turn_repeat": 0}, {"road_weight": -1.0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             TrainConfig(**bad)
