@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 CAMERAS = ("front", "left", "right", "rear")
 LIGHT_CLASSES = ("red", "yellow", "green", "none")  # 'off' maps to 'none'
+ROAD_CLASSES = ("other", "road", "road_line", "sidewalk")  # the stage-1 road-layout target (bevdriver.data.road_grid)
 NUM_SEMANTIC_CLASSES = 23  # CARLA 0.9.10 ids 0..22, sumo_scenarios/sensors/semantic.py
 
 

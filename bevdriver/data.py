@@ -41,11 +41,9 @@ from pathlib import Path
 import torch
 from torch.utils.data import Dataset
 
+from bevdriver.config import ROAD_CLASSES
 from langauto import dataset as D
 from langauto.dataset import CAMERAS, WAYPOINT_STEPS, FrameArrays  # noqa: F401  (re-exported)
-
-
-ROAD_CLASSES = ("other", "road", "road_line", "sidewalk")  # the road-layout target's classes
 
 
 def road_grid(birdview, span_m: float = 40.0, ahead_m: float = 28.0) -> torch.Tensor:

@@ -12,7 +12,7 @@
 - temporal contrastive (SupCon form) on the frame token: frames of one episode at most 10 frames
   apart are positives, more than 50 apart (or from another episode) negatives, the rest ignored.
 
-- road layout (not the paper's; ``w_road`` 0 by default): CE over ``bevdriver.data.ROAD_CLASSES``
+- road layout (not the paper's; ``w_road`` 0 by default): CE over ``ROAD_CLASSES``
   for each 1 m cell of the detection area (the birdview's road, markings, sidewalk), each BEV token
   decoding its block, as the detection grid: it makes the BEV tokens say where the lanes and the
   junction are, which no other target does.
@@ -27,10 +27,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from bevdriver.config import LIGHT_CLASSES, NUM_SEMANTIC_CLASSES, EncoderConfig, PretrainConfig
+from bevdriver.config import LIGHT_CLASSES, NUM_SEMANTIC_CLASSES, ROAD_CLASSES, EncoderConfig, PretrainConfig
 
 DET_GRID, DET_CHANNELS = 20, 7
-ROAD_CLASSES = 4  # bevdriver.data.ROAD_CLASSES: other, road, road_line, sidewalk
 
 
 class PSPHead(nn.Module):
@@ -62,7 +61,7 @@ class PretrainHeads(nn.Module):
         self.light = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, len(LIGHT_CLASSES)))
         self.segmentation = PSPHead(front_channels + d, cfg.seg_hidden, NUM_SEMANTIC_CLASSES)
         self.contrast = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, cfg.contrast_dim))
-        self.road = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, self.block ** 2 * ROAD_CLASSES))
+        self.road = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, self.block ** 2 * len(ROAD_CLASSES)))
 
     def forward(self, tokens: torch.Tensor, aux: dict) -> dict:
         """tokens (B, G*G + 2, d) and ``aux`` from ``BEVEncoder(..., return_aux=True)`` ->
@@ -75,8 +74,8 @@ class PretrainHeads(nn.Module):
         s8 = aux["front_s8"]  # (B, C8, h8, w8)
         ctx = F.interpolate(aux["front_tokens"], size=s8.shape[-2:], mode="bilinear", align_corners=False)
         seg = self.segmentation(torch.cat([s8, ctx], dim=1))  # (B, 23, h8, w8)
-        road = self.road(tokens[:, :g * g]).view(b, g, g, s, s, ROAD_CLASSES)  # (B, G, G, s, s, 4)
-        road = road.permute(0, 5, 1, 3, 2, 4).reshape(b, ROAD_CLASSES, DET_GRID, DET_GRID)  # (B, 4, 20, 20)
+        road = self.road(tokens[:, :g * g]).view(b, g, g, s, s, len(ROAD_CLASSES))  # (B, G, G, s, s, 4)
+        road = road.permute(0, 5, 1, 3, 2, 4).reshape(b, len(ROAD_CLASSES), DET_GRID, DET_GRID)  # (B, 4, 20, 20)
         return {"detection": det, "light_logits": self.light(tokens[:, -2]), "seg_logits": seg,
                 "embedding": self.contrast(tokens[:, -1]), "road_logits": road}
 

@@ -123,9 +123,14 @@ class WindowDataset(Dataset):
         2.5 s ahead), still (< 0.3 m driven in 2.5 s) or plain."""
         out = []
         for ep_dir, clip, end in self.items:
-            wp = self.D.waypoint_targets(self.D.read_measurements(self.D.frame_dir(ep_dir, end))["future_waypoints"])
-            out.append("end" if end == clip["end"] and clip.get("completed", True) else
-                       "turn" if abs(float(wp[-1, 1])) > 1.0 else "still" if float(abs(wp[-1]).max()) < 0.3 else "plain")
+            meas = self.D.read_measurements(self.D.frame_dir(ep_dir, end))
+            last = self.D.waypoint_targets(meas["future_waypoints"])[-1]  # (2,) 2.5 s ahead
+            if end == clip["end"] and clip.get("completed", True):
+                out.append("end")
+            elif abs(float(last[1])) > 1.0:
+                out.append("turn")
+            else:
+                out.append("still" if float(abs(last).max()) < 0.3 else "plain")
         return out
 
     def __getitem__(self, i: int) -> dict:

@@ -14,6 +14,21 @@ import numpy as np
 from langauto.agents.base import Agent, Observation, RouteInfo
 from langauto.control import pure_pursuit, speed_control
 from sumo_scenarios.ego import Control, EgoParams
+from sumo_scenarios.sensors.labels import to_ego
+
+
+def _reaches(o, seg: np.ndarray, reach_m: float, horizon_s: float, step_s: float, along: tuple[float, ...]) -> bool:
+    """Whether actor ``o``, driving straight on at its speed, comes within ``reach_m`` of the path points
+    ``seg`` (K, 2) within ``horizon_s`` (checked every ``step_s``), at any of the points ``along`` its
+    length (fractions: -0.5 its rear, 0 its centre, 0.5 its front)."""
+    vx, vy = o.speed_mps * math.cos(o.yaw_rad), o.speed_mps * math.sin(o.yaw_rad)
+    for t in np.arange(0.0, horizon_s + 0.01, step_s):
+        for f in along:
+            px = o.x_m + vx * t + f * o.length_m * math.cos(o.yaw_rad)
+            py = o.y_m + vy * t + f * o.length_m * math.sin(o.yaw_rad)
+            if np.min(np.hypot(seg[:, 0] - px, seg[:, 1] - py)) < reach_m:
+                return True
+    return False
 
 
 @dataclass
@@ -115,14 +130,8 @@ class ExpertAgent(Agent):
         for o in st.actors:
             if o.kind == "pedestrian" or math.hypot(o.x_m - e.x_m, o.y_m - e.y_m) > 60.0:
                 continue
-            reach = e.width_m / 2 + o.width_m / 2 + 0.5
-            vx, vy = o.speed_mps * math.cos(o.yaw_rad), o.speed_mps * math.sin(o.yaw_rad)
-            for t in np.arange(0.0, horizon_s + 0.01, 0.5):
-                for f in (-o.length_m / 2, o.length_m / 2):  # its rear and front
-                    px = o.x_m + vx * t + f * math.cos(o.yaw_rad)
-                    py = o.y_m + vy * t + f * math.sin(o.yaw_rad)
-                    if np.min(np.hypot(seg[:, 0] - px, seg[:, 1] - py)) < reach:
-                        return False
+            if _reaches(o, seg, e.width_m / 2 + o.width_m / 2 + 0.5, horizon_s, 0.5, (-0.5, 0.5)):
+                return False  # its rear or front
         return True
 
     def _stop_for(self, distance_m: float) -> float:
@@ -183,14 +192,8 @@ class ExpertAgent(Agent):
             along_route = abs(math.remainder(o.yaw_rad - math.atan2(tangent[1], tangent[0]), 2 * math.pi)) < 0.5
             if d0[k0] < 1.5 and along_route:
                 continue  # on the route with our heading: a leader or a follower (the gap handles those)
-            reach = e.width_m / 2 + o.width_m / 2 + 0.6
-            vx, vy = o.speed_mps * math.cos(o.yaw_rad), o.speed_mps * math.sin(o.yaw_rad)
-            for t in np.arange(0.0, horizon_s + 0.01, 0.25):
-                for f in (-o.length_m / 2, 0.0, o.length_m / 2):  # its rear, centre and front
-                    px = o.x_m + vx * t + f * math.cos(o.yaw_rad)
-                    py = o.y_m + vy * t + f * math.sin(o.yaw_rad)
-                    if np.min(np.hypot(seg[:, 0] - px, seg[:, 1] - py)) < reach:
-                        return False
+            if _reaches(o, seg, e.width_m / 2 + o.width_m / 2 + 0.6, horizon_s, 0.25, (-0.5, 0.0, 0.5)):
+                return False  # its rear, centre or front
         return True
 
     def _exit_clear(self, st, s: float, b: float) -> bool:
@@ -221,12 +224,11 @@ class ExpertAgent(Agent):
         pts = path_xy[ahead]
         e = st.ego
         best = None
-        c, sn = math.cos(e.yaw_rad), math.sin(e.yaw_rad)
         for a in st.actors:
             if math.hypot(a.x_m - e.x_m, a.y_m - e.y_m) > 45.0:
                 continue
             if a.kind == "pedestrian":  # a walker inside our footprint walked into us: it waits for us to go
-                lon, lat = c * (a.x_m - e.x_m) + sn * (a.y_m - e.y_m), -sn * (a.x_m - e.x_m) + c * (a.y_m - e.y_m)
+                lon, lat = to_ego(e, a.x_m, a.y_m)
                 if abs(lon) < e.length_m / 2 + 0.2 and abs(lat) < e.width_m / 2 + 0.2:
                     continue
             vx, vy = a.speed_mps * math.cos(a.yaw_rad), a.speed_mps * math.sin(a.yaw_rad)
