@@ -34,6 +34,7 @@ LATERAL_LOSS ?= l1
 WAYPOINT_PRIOR ?= none
 TUNE_STEPS ?= 0
 MAX_SPEED ?= 0
+BRAKE_WEIGHT ?= 0
 train-tiny: install
 	test -f $(TINY_DATA)/llm/pretrain.json || $(BIN)/bevdriver build-llm $(TINY_DATA)/llm --steps 300
 	$(BIN)/langauto collect --split train --towns $(TINY_TOWNS) --count 1 --workers 2 --quiet --out $(TINY_DATA)/train
@@ -41,12 +42,13 @@ train-tiny: install
 		--batch-size 16 --threads 2 --workers 0 --llm-path $(TINY_DATA)/llm --road-weight $(ROAD_WEIGHT) --quiet
 	$(BIN)/bevdriver train --data $(TINY_DATA)/train --init $(TINY_DATA)/encoder/checkpoint --out $(TINY_DATA)/pipeline \
 		--steps $(PIPE_STEPS) --batch-size 8 --history 16 --threads 2 --workers 0 --lateral-loss $(LATERAL_LOSS) \
-		--waypoint-prior $(WAYPOINT_PRIOR) --max-speed-mps $(MAX_SPEED) --quiet
+		--waypoint-prior $(WAYPOINT_PRIOR) --max-speed-mps $(MAX_SPEED) --brake-weight $(BRAKE_WEIGHT) --quiet
 	test $(TUNE_STEPS) -eq 0 || $(BIN)/bevdriver train --data $(TINY_DATA)/train --init $(TINY_DATA)/pipeline/checkpoint \
 		--out $(TINY_DATA)/tune --steps $(TUNE_STEPS) --batch-size 8 --history 16 --threads 2 --workers 0 \
-		--lateral-loss l2 --longitudinal-loss l2 --waypoint-prior $(WAYPOINT_PRIOR) --warmup-steps 50 --max-speed-mps $(MAX_SPEED) --quiet
+		--lateral-loss l2 --longitudinal-loss l2 --waypoint-prior $(WAYPOINT_PRIOR) --warmup-steps 50 --max-speed-mps $(MAX_SPEED) \
+		--brake-weight $(BRAKE_WEIGHT) --quiet
 	$(BIN)/python -m bevdriver.publish $(TINY_DATA) bevdriver/checkpoints/tiny \
-		"make train-tiny TINY_TOWNS='$(TINY_TOWNS)' TINY_DATA=$(TINY_DATA) ENC_STEPS=$(ENC_STEPS) PIPE_STEPS=$(PIPE_STEPS) ROAD_WEIGHT=$(ROAD_WEIGHT) LATERAL_LOSS=$(LATERAL_LOSS) WAYPOINT_PRIOR=$(WAYPOINT_PRIOR) TUNE_STEPS=$(TUNE_STEPS) MAX_SPEED=$(MAX_SPEED)" \
+		"make train-tiny TINY_TOWNS='$(TINY_TOWNS)' TINY_DATA=$(TINY_DATA) ENC_STEPS=$(ENC_STEPS) PIPE_STEPS=$(PIPE_STEPS) ROAD_WEIGHT=$(ROAD_WEIGHT) LATERAL_LOSS=$(LATERAL_LOSS) WAYPOINT_PRIOR=$(WAYPOINT_PRIOR) TUNE_STEPS=$(TUNE_STEPS) MAX_SPEED=$(MAX_SPEED) BRAKE_WEIGHT=$(BRAKE_WEIGHT)" \
 		$(if $(filter 0,$(TUNE_STEPS)),pipeline,tune)
 
 clean:

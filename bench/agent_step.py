@@ -40,9 +40,9 @@ class TimedBEVDriver(BEVDriverAgent):
         t1 = time.perf_counter()
         timings: dict = {}
         text = "Follow this road." if self.hold else obs.instruction
-        wp, _p = self.model.step(cams, x["lidar"], obs.speed_mps, text, timings)
+        out = self.model.step(cams, x["lidar"], obs.speed_mps, text, timings)
         t2 = time.perf_counter()
-        control = self.controller.step(wp, obs.speed_mps)
+        control = self.controller.step(out.waypoints, obs.speed_mps, out.p_brake)
         t3 = time.perf_counter()
         self.rows.append({"sensor_to_tensor": t1 - t0, **timings, "control": t3 - t2, "total": t3 - t0,
                           "history": len(self.model._frames)})

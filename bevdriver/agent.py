@@ -4,7 +4,9 @@ Each step: the cameras and LiDAR of the Observation go through the dataset contr
 ``live_frame`` (the same JPEG q90 / float16 round trip as the recorded training data) and
 ``frame_inputs``; the model encodes the new frame, reads the instruction with its history of up to
 40 frames and predicts five waypoints (ego frame, 0.5 s apart) and P(instruction done); LMDrive's
-two PID controllers (``langauto.control.WaypointController``) turn the waypoints into a control.
+two PID controllers (``langauto.control.WaypointController``) turn the waypoints into a control
+(a checkpoint trained with the optional brake flag also brakes where P(brake now) > the
+controller's ``brake_flag_p``).
 Nothing else reaches it: no route, no labels, no world state.
 """
 
@@ -36,6 +38,7 @@ class BEVDriverAgent:
         self.blank_instruction = bool(blank_instruction)  # the language ablation: the model reads ""
         self.last_waypoints = None  # (5, 2) ego frame, for whoever draws them
         self.last_p_done = 0.0
+        self.last_p_brake = None  # P(brake now) when the checkpoint has the brake flag
 
     def reset(self, info) -> None:
         self.model.new_episode()
@@ -48,6 +51,6 @@ class BEVDriverAgent:
         x = frame_inputs(live_frame(obs.cameras, obs.lidar), self.lidar_points)
         cams = x["rgb"].permute(0, 2, 3, 1)  # (4, 3, H, W) -> (4, H, W, 3) uint8
         text = "" if self.blank_instruction else obs.instruction
-        wp, p_done = self.model.step(cams, x["lidar"], obs.speed_mps, text)
-        self.last_waypoints, self.last_p_done = wp, p_done
-        return self.controller.step(wp, obs.speed_mps)
+        out = self.model.step(cams, x["lidar"], obs.speed_mps, text)
+        self.last_waypoints, self.last_p_done, self.last_p_brake = out
+        return self.controller.step(out.waypoints, obs.speed_mps, out.p_brake)

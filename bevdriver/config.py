@@ -125,6 +125,8 @@ class HeadsConfig:
     completion_hidden: int = 64
     w_completion: float = 0.2  # loss = L1(waypoints) + 0.2 CE(completion)
     speed_prior: bool = False  # GRU steps on top of driving on at the current speed (bevdriver.heads)
+    brake: bool = False  # a brake flag head beside them (not the paper's): P(brake now), trained on the expert's brake
+    w_brake: float = 0.5  # ... its CE weight in the loss, when there is one
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,8 @@ before the clip's start are not used), padded at the end to ``history`` frames w
 - ``waypoints``: (T, 5, 2) float32: for EACH frame, its own next positions 0.5, 1.0, ... 2.5 s later,
   in that frame's ego frame (x forward, y left, m); ``waypoint_valid``: (T, 5) bool, positions the
   ego actually drove (False past the episode's end, where the recorder repeats the last position)
+- ``brake``: (T,) int64, 1 where the expert brakes (``should_brake``: its brake > 0.3; the optional
+  brake flag's target)
 - ``completed``: (T,) int64, 1 on the clip's last frame when its instruction is done there, else 0
   (a clip ends where its instruction is done, so no frame after completion is in a clip)
 - ``valid``: (T,) bool, real frames (False on padding; every padded tensor is zero there)
@@ -116,6 +118,7 @@ class ClipDataset(Dataset):
         speed = torch.zeros(t)  # (T,)
         waypoints = torch.zeros(t, len(WAYPOINT_STEPS), 2)  # (T, 5, 2)
         waypoint_valid = torch.zeros(t, len(WAYPOINT_STEPS), dtype=torch.bool)  # (T, 5)
+        brake = torch.zeros(t, dtype=torch.long)  # (T,)
         for j, step in enumerate(steps):
             folder = D.frame_dir(ep_dir, step)
             x = frame_inputs(D.read_frame(folder), self.lidar_points)
@@ -128,6 +131,7 @@ class ClipDataset(Dataset):
             waypoints[j] = torch.from_numpy(D.waypoint_targets(meas["future_waypoints"]))
             known = meas.get("future_known", D.FUTURE_STEPS)  # datasets before format 2: all driven
             waypoint_valid[j] = torch.tensor([k <= known for k in WAYPOINT_STEPS])
+            brake[j] = int(meas["should_brake"])
         completed = torch.zeros(t, dtype=torch.long)  # (T,)
         if clip.get("completed", True):  # not when the clip was cut by the 20 s cap or the episode's end
             completed[n - 1] = 1
@@ -135,7 +139,7 @@ class ClipDataset(Dataset):
         frame = torch.full((t,), -1, dtype=torch.long)
         frame[:n] = torch.tensor(steps)
         return {**out, "speed": speed, "waypoints": waypoints, "waypoint_valid": waypoint_valid,
-                "completed": completed, "valid": valid, "frame": frame, "instruction": clip["text"],
+                "brake": brake, "completed": completed, "valid": valid, "frame": frame, "instruction": clip["text"],
                 "instruction_id": clip["id"], "misleading": clip["misleading"]}
 
 

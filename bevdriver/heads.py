@@ -1,4 +1,5 @@
-"""The driving heads on the LLM's hidden state: GRU waypoints and the instruction-completion flag.
+"""The driving heads on the LLM's hidden state: GRU waypoints, the instruction-completion flag and
+(optional, not the paper's) a brake flag.
 
 Waypoints are five ego-frame positions (x forward, y left, metres) 0.5 s apart, predicted
 autoregressively as in InterFuser / LMDrive: the GRU's initial state comes from the LLM feature
@@ -51,8 +52,10 @@ class WaypointGRU(nn.Module):
         return torch.stack(out, dim=1)  # (N, K, 2)
 
 
-class CompletionHead(nn.Module):
-    """2-layer MLP: logits (not done, done) for "the current instruction is completed"."""
+class FlagHead(nn.Module):
+    """2-layer MLP: logits (no, yes) for a per-frame flag: "the current instruction is completed"
+    (the paper's completion head) or "brake now" (the optional brake flag, trained on the expert's
+    brake, ``HeadsConfig.brake``)."""
 
     def __init__(self, in_dim: int, hidden: int = 64):
         super().__init__()

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -27,7 +28,7 @@ import torch.nn.functional as F
 
 from bevdriver.config import CAMERAS, TINY, BEVDriverConfig
 from bevdriver.encoder import BEVEncoder
-from bevdriver.heads import CompletionHead, WaypointGRU
+from bevdriver.heads import FlagHead, WaypointGRU
 from bevdriver.llm import decoder_of, load_llm
 from bevdriver.qformer import BEVQFormer
 
@@ -49,23 +50,37 @@ class BEVDriver(nn.Module):
             torch.manual_seed(cfg.seed + 4)
             self.proj = nn.Linear(cfg.qformer.hidden, d_llm)
             self.waypoint_head = WaypointGRU(d_llm, cfg.heads.gru_hidden, cfg.heads.waypoints, cfg.heads.speed_prior)
-            self.completion_head = CompletionHead(d_llm, cfg.heads.completion_hidden)
+            self.completion_head = FlagHead(d_llm, cfg.heads.completion_hidden)
+        self.brake_head: FlagHead | None = None
+        if cfg.heads.brake:
+            self.add_brake_head()
         self.freeze_encoder = False
         self._frozen: list[nn.Module] = []  # kept in eval mode by train()
         self.new_episode()
 
+    def add_brake_head(self) -> None:
+        """The optional brake flag (``cfg.heads.brake``), initialised from its own seed: the same
+        parameters whether the model was built with it or it is added to a trained one."""
+        d_llm = decoder_of(self.llm).config.hidden_size
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.cfg.seed + 5)
+            self.brake_head = FlagHead(d_llm, self.cfg.heads.completion_hidden).to(self.device)
+
     # ---- training ---------------------------------------------------------------------------------
-    def set_trainable(self, encoder: bool = False, qformer: bool | str = True, llm: str = "lora", heads: bool = True):
+    def set_trainable(self, encoder: bool = False, qformer: bool | str = True, llm: str = "lora", heads: bool = True,
+                      brake: bool | None = None):
         """Stage 2 (the paper's primary setup) is the default: frozen encoder (no graph), Q-Former +
         projection, LoRA adapters and heads trained; frozen parts stay in eval mode under ``train()``.
         ``encoder=True``: end to end (stage 3). ``qformer``: True (all) | "query" (queries, cross-attention
         and the query feed-forward; the text side stays MiniLM's, so a checkpoint need not store it) | False.
-        ``llm``: lora (adapters only) | full | frozen."""
+        ``llm``: lora (adapters only) | full | frozen. ``brake``: the brake flag (default: as ``heads``)."""
+        brake = heads if brake is None else brake
         if llm not in ("lora", "full", "frozen"):
             raise ValueError(f"llm: {llm!r} is not lora, full or frozen")
         self.freeze_encoder = not encoder
         self._frozen = [m for m, on in ((self.encoder, encoder), (self.qformer, bool(qformer)), (self.llm, llm != "frozen"),
-                                        (self.waypoint_head, heads), (self.completion_head, heads)) if not on]
+                                        (self.waypoint_head, heads), (self.completion_head, heads),
+                                        (self.brake_head, brake)) if not on and m is not None]
         self.encoder.requires_grad_(encoder)
         for name, p in self.qformer.named_parameters():  # "query": the query side only, MiniLM's text side kept
             p.requires_grad_(qformer is True or (qformer == "query" and any(
@@ -75,6 +90,8 @@ class BEVDriver(nn.Module):
             p.requires_grad_(llm == "full" or (llm == "lora" and "lora_" in name))
         self.waypoint_head.requires_grad_(heads)
         self.completion_head.requires_grad_(heads)
+        if self.brake_head is not None:
+            self.brake_head.requires_grad_(brake)
         return self.train(self.training)
 
     def train(self, mode: bool = True):
@@ -111,12 +128,18 @@ class BEVDriver(nn.Module):
         last = text.shape[1] + torch.arange(1, t + 1, device=h.device) * q - 1  # (T,)
         return h[:, last].float()  # (B, T, D)
 
-    def heads(self, h: torch.Tensor, speed: torch.Tensor) -> dict:
-        """h (B, T, D), speed (B, T) -> waypoints (B, T, K, 2), completion_logits (B, T, 2)."""
+    def heads(self, h: torch.Tensor, speed: torch.Tensor, vis: torch.Tensor | None = None) -> dict:
+        """h (B, T, D), speed (B, T), vis (B, T, Q, D) each frame's projected queries -> waypoints
+        (B, T, K, 2), completion_logits (B, T, 2) and, with the brake flag, brake_logits (B, T, 2): the
+        flag reads each frame's own queries (mean), not the history (standing still in the history
+        would otherwise say "keep braking": seen with the flag on the LLM state, which never started)."""
         b, t, d = h.shape
         wp = self.waypoint_head(h.reshape(b * t, d), speed.reshape(b * t))  # (B*T, K, 2)
         logits = self.completion_head(h.reshape(b * t, d))  # (B*T, 2)
-        return {"waypoints": wp.view(b, t, -1, 2), "completion_logits": logits.view(b, t, 2)}
+        out = {"waypoints": wp.view(b, t, -1, 2), "completion_logits": logits.view(b, t, 2)}
+        if self.brake_head is not None:
+            out["brake_logits"] = self.brake_head(vis.mean(2).reshape(b * t, -1)).view(b, t, 2)  # (B, T, 2)
+        return out
 
     def forward(self, rgb: torch.Tensor, lidar: torch.Tensor, speed: torch.Tensor, instructions: list[str],
                 frame_mask: torch.Tensor | None = None) -> dict:
@@ -148,18 +171,21 @@ class BEVDriver(nn.Module):
         vis = qo.new_zeros(b * t, *qo.shape[1:])  # (B*T, Q, D)
         vis[valid] = qo
         text, text_mask = self.llm_text(instructions)  # (B, L, D), (B, L)
-        h = self.llm_frames(text, text_mask, vis.view(b, t, *qo.shape[1:]))  # (B, T, D)
-        return self.heads(h, speed.to(dev).float())
+        vis = vis.view(b, t, *qo.shape[1:])  # (B, T, Q, D)
+        h = self.llm_frames(text, text_mask, vis)  # (B, T, D)
+        return self.heads(h, speed.to(dev).float(), vis)
 
     def loss(self, out: dict, waypoints: torch.Tensor, completed: torch.Tensor,
              frame_mask: torch.Tensor | None = None, waypoint_mask: torch.Tensor | None = None,
-             lateral: str = "l1", longitudinal: str = "l1") -> tuple[torch.Tensor, dict]:
+             lateral: str = "l1", longitudinal: str = "l1", brake: torch.Tensor | None = None
+             ) -> tuple[torch.Tensor, dict]:
         """L1(waypoints) + w * CE(completion) over real frames; ``lateral="l2"``: the lateral (y) error
         squared instead (the mean rather than the median of an uncertain turn: L1 left y at 0);
         ``longitudinal="l2"`` the same for x (an uncertain start from standstill: L1 kept it standing).
         waypoints: (B, T, 5, 2) per-frame targets (``waypoint_mask`` (B, T) says which exist, default
         ``frame_mask``) or (B, 5, 2) = the targets of each clip's last real frame (ClipDataset's).
-        completed: (B, T) long, 1 where the instruction is done."""
+        completed: (B, T) long, 1 where the instruction is done. brake: (B, T) long, 1 where the expert
+        brakes, -100 where not scored (with the brake flag: + ``w_brake`` * CE(brake) over real frames)."""
         pred, logits = out["waypoints"], out["completion_logits"]  # (B, T, K, 2), (B, T, 2)
         b, t = logits.shape[:2]
         fm = (torch.ones(b, t, dtype=torch.bool) if frame_mask is None else frame_mask.bool()).to(pred.device)  # (B, T)
@@ -176,7 +202,13 @@ class BEVDriver(nn.Module):
             l1 = (err(pred - waypoints).mean((-1, -2)) * wm).sum() / wm.sum().clamp(min=1)
         ce = F.cross_entropy(logits[fm], completed.to(pred.device).long()[fm])  # over the (F, 2) real frames
         total = l1 + self.cfg.heads.w_completion * ce
-        return total, {"waypoints_l1": l1.item(), "completion_ce": ce.item()}
+        parts = {"waypoints_l1": l1.item(), "completion_ce": ce.item()}
+        if "brake_logits" in out and brake is not None and bool((brake.to(pred.device)[fm] >= 0).any()):
+            # (F, 2) real frames; a target of -100 (a standing frame in training) is ignored
+            ce_brake = F.cross_entropy(out["brake_logits"][fm], brake.to(pred.device).long()[fm], ignore_index=-100)
+            total = total + self.cfg.heads.w_brake * ce_brake
+            parts["brake_ce"] = ce_brake.item()
+        return total, parts
 
     # ---- closed loop ------------------------------------------------------------------------------
     def new_episode(self) -> None:
@@ -188,10 +220,11 @@ class BEVDriver(nn.Module):
 
     @torch.no_grad()
     def step(self, cameras, lidar, speed_mps: float, instruction: str, timings: dict | None = None
-             ) -> tuple[np.ndarray, float]:
+             ) -> "StepOutput":
         """One closed-loop step. cameras: (4, H, W, 3) uint8 (front, left, right, rear; numpy or tensor) or a
         dict name -> (H, W, 3) (``Observation.cameras``); lidar (P, 4) float32 ego frame; speed m/s.
-        Returns (waypoints (5, 2) float32 ego frame m, p_done = P(instruction completed)). ``timings``,
+        Returns StepOutput(waypoints (5, 2) float32 ego frame m, p_done = P(instruction completed),
+        p_brake = P(brake now), None without the brake flag). ``timings``,
         when given, receives the seconds spent in encoder / qformer / llm / heads."""
         tick = time.perf_counter()
         dev = self.device
@@ -212,14 +245,16 @@ class BEVDriver(nn.Module):
         vis = torch.stack([v for _, v in self._frames])[None]  # (1, T, Q, D)
         h = self.llm_frames(text, text_mask, vis)[:, -1:]  # (1, 1, D)
         t_llm = time.perf_counter()
-        out = self.heads(h, torch.tensor([[float(speed_mps)]], device=dev))  # speed (1, 1)
+        speed = torch.tensor([[float(speed_mps)]], device=dev)  # (1, 1)
+        out = self.heads(h, speed, vis[:, -1:])  # vis (1, 1, Q, D): the new frame's queries
         wp = out["waypoints"][0, 0].cpu().numpy().astype(np.float32)  # (5, 2)
         p_done = float(torch.softmax(out["completion_logits"][0, 0], -1)[1])
+        p_brake = float(torch.softmax(out["brake_logits"][0, 0], -1)[1]) if "brake_logits" in out else None
         if timings is not None:
             for k, v in (("encoder", t_enc - tick), ("qformer", t_q - t_enc), ("llm", t_llm - t_q),
                          ("heads", time.perf_counter() - t_llm)):
                 timings[k] = timings.get(k, 0.0) + v
-        return wp, p_done
+        return StepOutput(wp, p_done, p_brake)
 
     def _new_instruction(self, instruction: str) -> None:
         q_ids, q_mask = self.qformer.tokenize([instruction], self.device)  # (1, Lq)
@@ -234,12 +269,19 @@ class BEVDriver(nn.Module):
             self._frames = deque(zip(bev.split(1), vis.unbind(0)), maxlen=self.cfg.history)
 
 
+class StepOutput(NamedTuple):
+    waypoints: np.ndarray  # (5, 2) float32, ego frame (x forward, y left), m, 0.5 s apart
+    p_done: float  # P(the current instruction is completed)
+    p_brake: float | None  # P(brake now); None without the brake flag
+
+
 def parameter_counts(model: BEVDriver) -> dict[str, int]:
     """Parameters per module (LoRA adapters counted inside ``llm``, also shown alone)."""
     counts = {name: sum(p.numel() for p in mod.parameters())
               for name, mod in (("encoder", model.encoder), ("qformer", model.qformer), ("proj", model.proj),
                                 ("llm", model.llm), ("waypoint_head", model.waypoint_head),
-                                ("completion_head", model.completion_head))}
+                                ("completion_head", model.completion_head), ("brake_head", model.brake_head))
+              if mod is not None}
     counts["llm_lora"] = sum(p.numel() for n, p in model.llm.named_parameters() if "lora_" in n)
     counts["total"] = sum(p.numel() for p in model.parameters())
     return counts

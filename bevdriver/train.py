@@ -34,6 +34,7 @@ from torch.utils.data import DataLoader, Dataset
 from sumo_scenarios.configs import from_known
 
 STAGES = ("encoder", "pipeline", "end_to_end")
+BRAKE_MOVING_MPS = 0.5  # the brake flag learns (and acts) at or above this speed: the decision to stop, not the wait
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,8 @@ class TrainConfig:
     llm_train: str = "lora"  # lora: the LoRA adapters only (the paper's) | full: every LLM weight (a small LLM)
     waypoint_prior: str = "none"  # stages 2-3: none | speed: the GRU head learns the change from driving on at the current speed
     max_speed_mps: float = 0.0  # stages 2-3: the checkpoint's controller caps its desired speed here (0: no cap)
+    brake_weight: float = 0.0  # stages 2-3: > 0 adds the brake flag (not the paper's): CE on the expert's brake x this
+    brake_only: bool = False  # stages 2-3, with brake_weight: fit the brake flag alone, every other weight kept frozen
     lr: float = 1e-4  # pipeline; the encoder stage uses encoder_lr / backbone_lr
     min_lr: float = 1e-5
     warmup_lr: float = 1e-6
@@ -78,7 +81,7 @@ class TrainConfig:
                      "threads", "turn_repeat", "end_repeat", "still_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
-        for name in ("max_speed_mps", "road_weight"):  # checked here, not when the checkpoint is written at the end
+        for name in ("max_speed_mps", "road_weight", "brake_weight"):  # checked here, not when the checkpoint is written at the end
             if not math.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0, got {getattr(self, name)}")
         for name, choices in (("lateral_loss", ("l1", "l2")), ("longitudinal_loss", ("l1", "l2")),
@@ -86,6 +89,8 @@ class TrainConfig:
                               ("qformer", ("query", "all"))):
             if getattr(self, name) not in choices:
                 raise ValueError(f"{name}: expected {' or '.join(choices)}, got {getattr(self, name)!r}")
+        if self.brake_only and self.brake_weight <= 0:
+            raise ValueError("brake_only: needs brake_weight > 0 (the flag it fits)")
         if self.history > 40:
             raise ValueError(f"history: expected <= 40 (the model's window), got {self.history}")
 
@@ -144,6 +149,7 @@ class WindowDataset(Dataset):
         speed = torch.zeros(t)  # (T,)
         waypoints = torch.zeros(t, len(D.WAYPOINT_STEPS), 2)  # (T, 5, 2)
         wp_valid = torch.zeros(t, len(D.WAYPOINT_STEPS), dtype=torch.bool)  # (T, 5)
+        brake = torch.zeros(t, dtype=torch.long)  # (T,) 1 where the expert brakes (should_brake)
         out: dict = {}
         if self.features is not None:
             feats, index = self.features[ep_dir.name]
@@ -161,12 +167,13 @@ class WindowDataset(Dataset):
             waypoints[j] = torch.from_numpy(D.waypoint_targets(meas["future_waypoints"]))
             known = meas.get("future_known", D.FUTURE_STEPS)
             wp_valid[j] = torch.tensor([k <= known for k in D.WAYPOINT_STEPS])
+            brake[j] = int(meas["should_brake"])
         completed = torch.zeros(t, dtype=torch.long)  # (T,)
         if end == clip["end"] and clip.get("completed", True):
             completed[n - 1] = 1
         valid = torch.arange(t) < n  # (T,)
         return {**out, "speed": speed, "waypoints": waypoints, "waypoint_valid": wp_valid, "completed": completed,
-                "valid": valid, "instruction": clip["text"]}
+                "brake": brake, "valid": valid, "instruction": clip["text"]}
 
 
 def pool_of(kinds: list[str], cfg: TrainConfig) -> list[int]:
@@ -302,6 +309,11 @@ def build(cfg: TrainConfig, init: str | None):
         # the head (untrained after stage 1) is switched over here; the checkpoint's config keeps it
         model.cfg = dataclasses.replace(model.cfg, heads=dataclasses.replace(model.cfg.heads, speed_prior=True))
         model.waypoint_head.use_speed_prior()
+    if cfg.stage != "encoder" and cfg.brake_weight > 0:  # the brake flag, added to a model without one
+        model.cfg = dataclasses.replace(model.cfg, heads=dataclasses.replace(model.cfg.heads, brake=True,
+                                                                             w_brake=cfg.brake_weight))
+        if model.brake_head is None:
+            model.add_brake_head()
     heads = None
     if cfg.stage == "encoder":
         model.set_trainable(encoder=True, qformer=False, llm="frozen", heads=False)
@@ -314,8 +326,11 @@ def build(cfg: TrainConfig, init: str | None):
                                                                   "peak": cfg.encoder_lr}]
         wd = cfg.encoder_weight_decay
     else:
-        model.set_trainable(encoder=cfg.stage == "end_to_end", qformer=True if cfg.qformer == "all" else "query",
-                            llm=cfg.llm_train, heads=True)
+        if cfg.brake_only:
+            model.set_trainable(encoder=False, qformer=False, llm="frozen", heads=False, brake=True)
+        else:
+            model.set_trainable(encoder=cfg.stage == "end_to_end", qformer=True if cfg.qformer == "all" else "query",
+                                llm=cfg.llm_train, heads=True)
         groups = [{"params": [p for p in model.parameters() if p.requires_grad], "peak": cfg.lr}]
         wd = cfg.weight_decay
     opt = torch.optim.AdamW([{"params": g["params"], "lr": g["peak"]} for g in groups], weight_decay=wd)
@@ -337,8 +352,9 @@ def loss_of(cfg: TrainConfig, model, heads, batch: dict) -> tuple[torch.Tensor, 
     else:
         out = model(batch["rgb"], batch["lidar"], batch["speed"], batch["instruction"], valid)
     wmask = valid[..., None] & batch["waypoint_valid"]  # (B, T, 5)
+    brake = batch["brake"].masked_fill(batch["speed"] < BRAKE_MOVING_MPS, -100)  # (B, T) standing frames: no target
     total, parts = model.loss(out, batch["waypoints"], batch["completed"], valid, wmask.all(-1), cfg.lateral_loss,
-                               cfg.longitudinal_loss)
+                               cfg.longitudinal_loss, brake)
     return total, parts
 
 
@@ -428,7 +444,8 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     plot_log(log_file, out / "loss.png")
     if cfg.stage != "encoder":  # the closed loop keeps the window it was trained on (LLM positions seen)
         model.cfg = dataclasses.replace(model.cfg, history=cfg.history)
-    ckpt = save_checkpoint(model, out / "checkpoint", cfg.lidar_points, pid=PIDConfig(max_speed_mps=cfg.max_speed_mps),
+    pid = PIDConfig(max_speed_mps=cfg.max_speed_mps, brake_flag_min_speed_mps=BRAKE_MOVING_MPS)
+    ckpt = save_checkpoint(model, out / "checkpoint", cfg.lidar_points, pid=pid,
                            extra={"trained": {"stage": cfg.stage, "steps": cfg.steps, "data": stamp["data"]}})
     return ckpt
 
@@ -485,8 +502,11 @@ def main(argv: list[str] | None = None) -> int:
     for f in dataclasses.fields(TrainConfig):
         if f.name == "stage":
             continue
-        p.add_argument(f"--{f.name.replace('_', '-')}", type=type(getattr(defaults, f.name)),
-                       default=getattr(defaults, f.name))
+        default = getattr(defaults, f.name)
+        if isinstance(default, bool):  # a switch: --brake-only (bool("False") would be True)
+            p.add_argument(f"--{f.name.replace('_', '-')}", action="store_true", default=default)
+        else:
+            p.add_argument(f"--{f.name.replace('_', '-')}", type=type(default), default=default)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     values = {f.name: getattr(a, f.name) for f in dataclasses.fields(TrainConfig) if f.name != "stage"}

@@ -75,6 +75,8 @@ class PIDConfig:
     max_throttle: float = 0.75
     still_speed_mps: float = 0.01  # below this the steering error is 0 (no integral wind-up standing still)
     max_speed_mps: float = 0.0  # the desired speed is capped here (0: no cap, LMDrive's)
+    brake_flag_p: float = 0.5  # with a model's brake flag (not LMDrive's): brake when P(brake now) is above this
+    brake_flag_min_speed_mps: float = 0.5  # ... at or above this speed only: it decides to stop, the waypoints hold it
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -84,6 +86,8 @@ class PIDConfig:
                     raise ValueError(f"{f.name}: expected an int >= 1, got {v!r}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"{f.name}: expected a finite float >= 0, got {v!r}")
+        if self.brake_flag_p > 1:
+            raise ValueError(f"brake_flag_p: expected a probability in [0, 1], got {self.brake_flag_p!r}")
         if self.waypoint_dt_s <= 0:
             raise ValueError(f"waypoint_dt_s: expected > 0, got {self.waypoint_dt_s!r}")
 
@@ -131,8 +135,10 @@ class WaypointController:
     angle = bearing of the aim in degrees / 90, + right (CARLA's steer sign; LMDrive computes
     degrees(pi/2 - atan2(forward, right)) / 90 in its own frame, the same for aims ahead);
     steer = clip(turn PID(angle), -1, 1); throttle = clip(speed PID(clip(desired - speed, 0, 0.35)),
-    0, 0.75); brake (full, throttle 0) when desired < 0.1 m/s or speed / desired > 1.1. Stateful:
-    ``reset()`` at the start of each route.
+    0, 0.75); brake (full, throttle 0) when desired < 0.1 m/s or speed / desired > 1.1, or, given a
+    model's ``p_brake`` = P(brake now) (the optional brake flag), when it is above ``brake_flag_p``
+    while the car moves at ``brake_flag_min_speed_mps`` or more (standing, the waypoints decide).
+    Stateful: ``reset()`` at the start of each route.
     """
 
     def __init__(self, cfg: PIDConfig = PIDConfig()):
@@ -146,16 +152,20 @@ class WaypointController:
         self.speed.reset()
         self.last = None
 
-    def step(self, waypoints: np.ndarray, speed_mps: float) -> Control:
+    def step(self, waypoints: np.ndarray, speed_mps: float, p_brake: float | None = None) -> Control:
         cfg = self.cfg
         wp = np.asarray(waypoints, dtype=np.float64)
         if wp.ndim != 2 or wp.shape[0] < 2 or wp.shape[1] != 2 or not np.all(np.isfinite(wp)):
             raise ValueError(f"waypoints: expected finite (K >= 2, 2), got {wp.shape}")
         speed = float(speed_mps)
         desired = float(np.linalg.norm(wp[0] - wp[1])) / cfg.waypoint_dt_s  # m/s
+        if p_brake is not None and not math.isfinite(p_brake):
+            raise ValueError(f"p_brake: expected a finite probability, got {p_brake!r}")
         if cfg.max_speed_mps > 0:
             desired = min(desired, cfg.max_speed_mps)
         brake = desired < cfg.brake_speed_mps or desired <= 0.0 or speed / desired > cfg.brake_ratio
+        if p_brake is not None and speed >= cfg.brake_flag_min_speed_mps:
+            brake = brake or p_brake > cfg.brake_flag_p
         aim = (wp[0] + wp[1]) / 2.0  # (2,) ego frame
         angle = -math.degrees(math.atan2(aim[1], aim[0])) / 90.0  # + right: y is left in the ego frame
         if speed < cfg.still_speed_mps:

@@ -49,7 +49,7 @@ def episode(tmp_path_factory):
         x, y, theta = _pose(k)
         meas.append({"x": x, "y": y, "theta": theta, "speed": V, "light_state": fr.labels.light_state,
                      "affected_light_state": fr.labels.light_state, "is_stop_sign_present": fr.labels.stop_sign,
-                     "is_junction": fr.labels.junction})
+                     "is_junction": fr.labels.junction, "should_brake": k % 3 == 0})
     for k, fr in enumerate(frames):  # as _flush does
         meas[k]["future_waypoints"], meas[k]["future_known"] = future_positions(meas[k], meas[k + 1:])
         write_frame_record(D.frame_dir(ep, k), fr, meas[k], {"vehicles": [], "walkers": [], "lights": []})
@@ -84,6 +84,7 @@ def test_clip_items_have_fixed_shapes_padding_and_per_frame_completion(episode):
     assert first["waypoints"].shape == (40, 5, 2) and first["waypoint_valid"].shape == (40, 5)
     assert first["valid"].tolist() == [True] * 25 + [False] * 15
     assert first["completed"].tolist() == [0] * 24 + [1] + [0] * 15 and first["completed"].dtype == torch.long
+    assert first["brake"].tolist() == [int(k % 3 == 0) for k in range(25)] + [0] * 15  # the expert's, per frame
     assert first["frame"].tolist() == list(range(25)) + [-1] * 15
     assert not first["rgb"][25:].any() and not first["waypoints"][25:].any() and not first["speed"][25:].any()
     second = ds[1]  # frames 25..79, cut by the episode's end: the last 40 frames, none completed

@@ -112,15 +112,16 @@ def test_step_matches_full_clip_forward(model):
     with torch.no_grad():
         full = model(c["rgb"], c["lidar"], c["speed"], [TEXT])
     outs = _steps(model, c, TEXT, range(4))
-    for k, (wp, p_done) in enumerate(outs):
+    for k, (wp, p_done, p_brake) in enumerate(outs):
+        assert p_brake is None  # no brake flag in the preset
         assert wp.shape == (5, 2) and wp.dtype == np.float32
         np.testing.assert_allclose(wp, full["waypoints"][0, k].numpy(), atol=1e-4)
         assert p_done == pytest.approx(float(torch.softmax(full["completion_logits"][0, k], -1)[1]), abs=1e-5)
     # a dict of cameras (Observation.cameras) works as well
     names = ("front", "left", "right", "rear")
     model.new_episode()
-    wp, _ = model.step({n: c["rgb"][0, 0, i].permute(1, 2, 0).numpy() for i, n in enumerate(names)},
-                       c["lidar"][0, 0].numpy(), float(c["speed"][0, 0]), TEXT)
+    wp = model.step({n: c["rgb"][0, 0, i].permute(1, 2, 0).numpy() for i, n in enumerate(names)},
+                       c["lidar"][0, 0].numpy(), float(c["speed"][0, 0]), TEXT).waypoints
     np.testing.assert_allclose(wp, full["waypoints"][0, 0].numpy(), atol=1e-4)
 
 
@@ -129,14 +130,14 @@ def test_history_window_and_instruction_change(model):
     model.cfg = dataclasses.replace(TINY, history=2)
     try:
         model.new_episode()
-        wp, _ = _steps(model, c, TEXT, range(4))[-1]
+        wp = _steps(model, c, TEXT, range(4))[-1].waypoints
         with torch.no_grad():
             window = model(c["rgb"][:, 2:], c["lidar"][:, 2:], c["speed"][:, 2:], [TEXT])
         np.testing.assert_allclose(wp, window["waypoints"][0, -1].numpy(), atol=1e-4)
         model.cfg = dataclasses.replace(TINY, on_new_instruction="requery")
         model.new_episode()
         _steps(model, c, TEXT, range(3))
-        wp_new, _ = _steps(model, c, "Turn right.", [3])[0]
+        wp_new = _steps(model, c, "Turn right.", [3])[0].waypoints
         with torch.no_grad():
             requeried = model(c["rgb"], c["lidar"], c["speed"], ["Turn right."])
         np.testing.assert_allclose(wp_new, requeried["waypoints"][0, -1].numpy(), atol=1e-4)
@@ -144,7 +145,7 @@ def test_history_window_and_instruction_change(model):
         model.cfg = TINY
     model.new_episode()  # reset (the default): a new instruction starts a new history
     _steps(model, c, TEXT, range(3))
-    wp_reset, _ = _steps(model, c, "Turn right.", [3])[0]
+    wp_reset = _steps(model, c, "Turn right.", [3])[0].waypoints
     with torch.no_grad():
         alone = model(c["rgb"][:, 3:], c["lidar"][:, 3:], c["speed"][:, 3:], ["Turn right."])
     np.testing.assert_allclose(wp_reset, alone["waypoints"][0, 0].numpy(), atol=1e-4)
@@ -188,3 +189,31 @@ def test_speed_prior_head_starts_at_constant_speed_and_learns_the_change():
     assert float(loss) < 0.3 * first
     plain = WaypointGRU(16, hidden=8, waypoints=5)
     assert not plain.speed_prior and not torch.allclose(plain(feat, speed), expected)
+
+
+def test_the_brake_flag_head_is_optional_seeded_and_trained_by_its_own_term():
+    plain = BEVDriver(TINY)
+    assert plain.brake_head is None and "brake_head" not in parameter_counts(plain)
+    cfg = dataclasses.replace(TINY, heads=dataclasses.replace(TINY.heads, brake=True, w_brake=0.5))
+    built = BEVDriver(cfg)
+    plain.add_brake_head()  # added to a model built without it (train.build): the same parameters
+    for a, b in zip(built.brake_head.parameters(), plain.brake_head.parameters()):
+        assert torch.equal(a, b)
+    assert parameter_counts(built)["brake_head"] > 0
+    c = _clip(2, 3, seed=4)
+    built.train()
+    out = built(c["rgb"], c["lidar"], c["speed"], [TEXT, TEXT])
+    assert out["brake_logits"].shape == (2, 3, 2)  # (B, T, 2) one flag per frame
+    wp, done = torch.zeros(2, 3, 5, 2), torch.zeros(2, 3, dtype=torch.long)
+    brake = torch.tensor([[0, 1, 1], [0, 0, 1]])
+    without, parts0 = built.loss(out, wp, done)
+    total, parts = built.loss(out, wp, done, brake=brake)
+    expect = torch.nn.functional.cross_entropy(out["brake_logits"].flatten(0, 1), brake.flatten())
+    assert "brake_ce" not in parts0 and parts["brake_ce"] == pytest.approx(expect.item(), rel=1e-5)
+    assert total.item() == pytest.approx(without.item() + 0.5 * expect.item(), rel=1e-5)
+    built.new_episode()
+    with torch.no_grad():
+        full = built(c["rgb"][:1], c["lidar"][:1], c["speed"][:1], [TEXT])
+    outs = _steps(built, c, TEXT, range(3))
+    for k, o in enumerate(outs):  # step() gives the same P(brake) as the clip forward
+        assert o.p_brake == pytest.approx(float(torch.softmax(full["brake_logits"][0, k], -1)[1]), abs=1e-5)

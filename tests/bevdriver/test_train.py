@@ -124,6 +124,31 @@ def test_pipeline_keeps_the_speed_prior_and_the_speed_cap_in_the_checkpoint(data
     assert not load_checkpoint(encoder_run[1])[0].waypoint_head.speed_prior  # stage 1's checkpoint: without
 
 
+def test_pipeline_with_the_brake_flag_trains_it_and_the_agent_reads_it(data, encoder_run, tmp_path):
+    cfg = TrainConfig(stage="pipeline", steps=2, save_every=100, brake_weight=0.5, **SMALL)
+    ckpt = train(cfg, data, tmp_path, init=str(encoder_run[1]), progress=False)
+    assert json.loads((ckpt / "config.json").read_text())["pid"]["brake_flag_min_speed_mps"] == 0.5
+    log = [json.loads(x) for x in (tmp_path / "train_log.jsonl").read_text().splitlines()]
+    assert all(r["brake_ce"] > 0 for r in log)
+    model, _meta = load_checkpoint(ckpt)
+    assert model.cfg.heads.brake and model.cfg.heads.w_brake == 0.5 and model.brake_head is not None
+    r = eval_open_loop(ckpt, data, history=8, max_windows=4)
+    assert 0.0 <= r["brake_accuracy"] <= 1.0 and r["brake_positives"] >= 0
+    ds = WindowDataset(data, 8, 8, 1024)
+    item = ds[0]
+    assert item["brake"].shape == (8,) and item["brake"].dtype == torch.long
+
+
+def test_brake_only_fits_the_flag_and_keeps_every_other_weight(data, encoder_run, tmp_path):
+    base = train(TrainConfig(stage="pipeline", steps=2, save_every=100, **SMALL), data, tmp_path / "base",
+                 init=str(encoder_run[1]), progress=False)
+    cfg = TrainConfig(stage="pipeline", steps=2, save_every=100, brake_weight=0.5, brake_only=True, **SMALL)
+    ckpt = train(cfg, data, tmp_path / "flag", init=str(base), progress=False)
+    before, after = load_checkpoint(base)[0].state_dict(), load_checkpoint(ckpt)[0].state_dict()
+    assert all(torch.equal(v, after[k]) for k, v in before.items())  # the driving weights, as they were
+    assert any(k.startswith("brake_head.") for k in after) and not any(k.startswith("brake_head.") for k in before)
+
+
 def test_open_loop_figures(data, encoder_run):
     r = eval_open_loop(encoder_run[1], data, history=8, max_windows=4)
     assert r["windows"] == 4 and r["frames"] > 0
@@ -151,6 +176,16 @@ def test_train_config_rejects_unknown_keys_and_bad_values():
     for bad in ({"stage": "nope"}, {"history": 41}, {"batch_size": 0}, {"qformer": "half"}, {"lateral_loss": "l3"},
                 {"llm_train": "some"}, {"turn_repeat": 0}, {"road_weight": -1.0}, {"waypoint_prior": "accel"},
                 {"longitudinal_loss": "huber"}, {"max_speed_mps": -1.0}, {"max_speed_mps": float("nan")},
-                {"road_weight": float("inf")}):
+                {"road_weight": float("inf")}, {"brake_weight": -0.1}, {"brake_only": True}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             TrainConfig(**bad)
+
+
+def test_the_command_line_takes_switches_as_switches(tmp_path, capsys):
+    from bevdriver.train import main
+
+    base = ["pipeline", "--data", str(tmp_path), "--out", str(tmp_path / "run")]
+    assert main([*base, "--brake-only"]) == 1  # a switch: True, so it asks for the flag's weight
+    assert "brake_only: needs brake_weight" in capsys.readouterr().err
+    assert main([*base, "--steps", "0"]) == 1  # without it: False (the old type=bool made any value True)
+    assert "brake_only" not in capsys.readouterr().err

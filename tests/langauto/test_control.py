@@ -75,6 +75,21 @@ def test_max_speed_caps_the_desired_speed():
     assert capped.step(_straight(2.0), 1.0).throttle > 0.0  # below the cap nothing changes
 
 
+def test_a_brake_flag_above_its_threshold_brakes():
+    ctl = WaypointController()  # brake_flag_p 0.5
+    go = ctl.step(_straight(5.0), 3.0, p_brake=0.4)
+    assert go.brake == 0.0 and go.throttle > 0.0  # below the threshold: the waypoints decide
+    stop = ctl.step(_straight(5.0), 3.0, p_brake=0.6)
+    assert stop.brake == 1.0 and stop.throttle == 0.0 and ctl.last.brake
+    assert WaypointController().step(_straight(5.0), 3.0, p_brake=None).brake == 0.0  # no flag: LMDrive's rules
+    start = WaypointController().step(_straight(5.0), 0.2, p_brake=0.9)  # below 0.5 m/s: the waypoints decide
+    assert start.brake == 0.0 and start.throttle > 0.0
+    with pytest.raises(ValueError, match="p_brake"):
+        ctl.step(_straight(5.0), 3.0, p_brake=float("nan"))
+    with pytest.raises(ValueError, match="brake_flag_p"):
+        PIDConfig(brake_flag_p=1.5)
+
+
 def test_the_integral_is_the_mean_of_the_last_n_errors():
     pid = PID(0.0, 1.0, 0.0, n=20)
     assert [pid.step(1.0) for _ in range(5)][-1] == pytest.approx(5 / 20)
