@@ -4,8 +4,9 @@ Every training window of the dataset (see :class:`bevdriver.train.WindowDataset`
 model as in training, without gradients; each real frame with all five future positions driven
 counts once: ADE = mean over its 5 waypoints of the L2 error (m), FDE = the error of the last
 (2.5 s); completion accuracy over all real frames, and recall on the frames where the instruction
-is done (rare: one per clip). With the optional brake flag: its accuracy, precision and recall on
-the frames where the expert brakes.
+is done (rare: one per clip). With the optional brake flag: its accuracy, precision and recall
+(P(brake) > the checkpoint's ``brake_flag_p`` against the expert's brake) over the frames where it
+is trained and acts, those moving at ``brake_flag_min_speed_mps`` or more.
 """
 
 from __future__ import annotations
@@ -30,7 +31,9 @@ def eval_open_loop(checkpoint: str | Path, data: str | Path, history: int = 16, 
         raise ValueError(f"{data}: no evaluation windows")
     ade = fde = 0.0
     frames = correct = pos = pos_hit = counted = 0
-    brake = {"correct": 0, "pred": 0, "true": 0, "hit": 0}
+    brake = {"correct": 0, "pred": 0, "true": 0, "hit": 0, "frames": 0}
+    pid = meta.get("pid", {})
+    flag_p, moving_mps = float(pid.get("brake_flag_p", 0.5)), float(pid.get("brake_flag_min_speed_mps", 0.5))
     for i in range(0, n, batch_size):
         batch = _collate([ds[j] for j in range(i, min(n, i + batch_size))])
         valid = batch["valid"]  # (B, T)
@@ -47,12 +50,17 @@ def eval_open_loop(checkpoint: str | Path, data: str | Path, history: int = 16, 
         pos_hit += int((pred.bool() & done)[valid].sum())
         counted += int(full.sum())
         if "brake_logits" in out:
-            bp, bt = out["brake_logits"].argmax(-1).bool()[valid], batch["brake"].bool()[valid]  # (F,)
+            moving = valid & (batch["speed"] >= moving_mps)  # (B, T)
+            bp = torch.softmax(out["brake_logits"], -1)[..., 1][moving] > flag_p  # (M,)
+            bt = batch["brake"].bool()[moving]  # (M,)
             for k, v in (("correct", bp == bt), ("pred", bp), ("true", bt), ("hit", bp & bt)):
                 brake[k] += int(v.sum())
+            brake["frames"] += int(moving.sum())
     flag = {} if model.brake_head is None else {
-        "brake_accuracy": brake["correct"] / max(frames, 1), "brake_precision": brake["hit"] / max(brake["pred"], 1),
-        "brake_recall": brake["hit"] / max(brake["true"], 1), "brake_positives": brake["true"]}
+        "brake_accuracy": brake["correct"] / max(brake["frames"], 1),
+        "brake_precision": brake["hit"] / max(brake["pred"], 1),
+        "brake_recall": brake["hit"] / max(brake["true"], 1), "brake_positives": brake["true"],
+        "brake_frames": brake["frames"]}
     return {**flag, "windows": n, "frames": frames, "ade_m": ade / max(counted, 1), "fde_m": fde / max(counted, 1),
             "completion_accuracy": correct / max(frames, 1), "completion_recall": pos_hit / max(pos, 1),
             "completion_positives": pos, "checkpoint": str(checkpoint), "data": str(data)}

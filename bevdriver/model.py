@@ -145,8 +145,8 @@ class BEVDriver(nn.Module):
                 frame_mask: torch.Tensor | None = None) -> dict:
         """rgb (B, T, 4, 3, H, W) uint8 (front, left, right, rear), lidar (B, T, P, 4) float32 ego frame,
         speed (B, T) m/s, one instruction per clip, frame_mask (B, T) bool (clips padded at the end) ->
-        {'waypoints': (B, T, 5, 2) ego frame m, 'completion_logits': (B, T, 2)}. Padded frames are not
-        encoded; their outputs are meaningless."""
+        {'waypoints': (B, T, 5, 2) ego frame m, 'completion_logits': (B, T, 2)} (+ 'brake_logits' (B, T, 2)
+        with the brake flag). Padded frames are not encoded; their outputs are meaningless."""
         dev = self.device
         b, t = rgb.shape[:2]
         fm = torch.ones(b, t, dtype=torch.bool) if frame_mask is None else frame_mask.bool()  # (B, T)
@@ -203,11 +203,14 @@ class BEVDriver(nn.Module):
         ce = F.cross_entropy(logits[fm], completed.to(pred.device).long()[fm])  # over the (F, 2) real frames
         total = l1 + self.cfg.heads.w_completion * ce
         parts = {"waypoints_l1": l1.item(), "completion_ce": ce.item()}
-        if "brake_logits" in out and brake is not None and bool((brake.to(pred.device)[fm] >= 0).any()):
-            # (F, 2) real frames; a target of -100 (a standing frame in training) is ignored
-            ce_brake = F.cross_entropy(out["brake_logits"][fm], brake.to(pred.device).long()[fm], ignore_index=-100)
-            total = total + self.cfg.heads.w_brake * ce_brake
-            parts["brake_ce"] = ce_brake.item()
+        if "brake_logits" in out and brake is not None:
+            if bool((brake.to(pred.device)[fm] >= 0).any()):
+                # (F, 2) real frames; a target of -100 (a standing frame in training) is ignored
+                ce_brake = F.cross_entropy(out["brake_logits"][fm], brake.to(pred.device).long()[fm], ignore_index=-100)
+                total = total + self.cfg.heads.w_brake * ce_brake
+                parts["brake_ce"] = ce_brake.item()
+            else:  # nothing scored: a zero that keeps the graph (fitting the flag alone, nothing else has a gradient)
+                total = total + 0.0 * out["brake_logits"].sum()
         return total, parts
 
     # ---- closed loop ------------------------------------------------------------------------------

@@ -53,8 +53,9 @@ class TrainConfig:
     longitudinal_loss: str = "l1"  # l1 (the paper's) | l2: the longitudinal error squared
     llm_train: str = "lora"  # lora: the LoRA adapters only (the paper's) | full: every LLM weight (a small LLM)
     waypoint_prior: str = "none"  # stages 2-3: none | speed: the GRU head learns the change from driving on at the current speed
-    max_speed_mps: float = 0.0  # stages 2-3: the checkpoint's controller caps its desired speed here (0: no cap)
+    max_speed_mps: float = 0.0  # stages 2-3: the checkpoint's controller caps its desired speed here (0: --init's cap, if any)
     brake_weight: float = 0.0  # stages 2-3: > 0 adds the brake flag (not the paper's): CE on the expert's brake x this
+    #   (a checkpoint that has the flag keeps training it at its own w_brake when this is 0)
     brake_only: bool = False  # stages 2-3, with brake_weight: fit the brake flag alone, every other weight kept frozen
     lr: float = 1e-4  # pipeline; the encoder stage uses encoder_lr / backbone_lr
     min_lr: float = 1e-5
@@ -89,8 +90,8 @@ class TrainConfig:
                               ("qformer", ("query", "all"))):
             if getattr(self, name) not in choices:
                 raise ValueError(f"{name}: expected {' or '.join(choices)}, got {getattr(self, name)!r}")
-        if self.brake_only and self.brake_weight <= 0:
-            raise ValueError("brake_only: needs brake_weight > 0 (the flag it fits)")
+        if self.brake_only and (self.brake_weight <= 0 or self.stage == "encoder"):
+            raise ValueError("brake_only: needs brake_weight > 0 (the flag it fits) and stage 2 or 3")
         if self.history > 40:
             raise ValueError(f"history: expected <= 40 (the model's window), got {self.history}")
 
@@ -444,7 +445,9 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     plot_log(log_file, out / "loss.png")
     if cfg.stage != "encoder":  # the closed loop keeps the window it was trained on (LLM positions seen)
         model.cfg = dataclasses.replace(model.cfg, history=cfg.history)
-    pid = PIDConfig(max_speed_mps=cfg.max_speed_mps, brake_flag_min_speed_mps=BRAKE_MOVING_MPS)
+    pid = PIDConfig.from_dict(json.loads((Path(init) / "config.json").read_text()).get("pid", {})) if init else PIDConfig()
+    pid = dataclasses.replace(pid, max_speed_mps=cfg.max_speed_mps or pid.max_speed_mps,  # --init's settings kept
+                              brake_flag_min_speed_mps=BRAKE_MOVING_MPS)
     ckpt = save_checkpoint(model, out / "checkpoint", cfg.lidar_points, pid=pid,
                            extra={"trained": {"stage": cfg.stage, "steps": cfg.steps, "data": stamp["data"]}})
     return ckpt

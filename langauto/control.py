@@ -130,7 +130,7 @@ class ControlTrace:
 class WaypointController:
     """BEVDriver's waypoints -> Control: a turn PID on the aim bearing and a speed PID (LMDrive's rules).
 
-    ``step(waypoints, speed_mps)`` with waypoints (K >= 2, 2) in the ego frame (x forward, y left,
+    ``step(waypoints, speed_mps, p_brake=None)`` with waypoints (K >= 2, 2) in the ego frame (x forward, y left,
     m), ``waypoint_dt_s`` apart. desired speed = |wp0 - wp1| / dt; aim = (wp0 + wp1) / 2;
     angle = bearing of the aim in degrees / 90, + right (CARLA's steer sign; LMDrive computes
     degrees(pi/2 - atan2(forward, right)) / 90 in its own frame, the same for aims ahead);

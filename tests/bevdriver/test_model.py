@@ -217,3 +217,14 @@ def test_the_brake_flag_head_is_optional_seeded_and_trained_by_its_own_term():
     outs = _steps(built, c, TEXT, range(3))
     for k, o in enumerate(outs):  # step() gives the same P(brake) as the clip forward
         assert o.p_brake == pytest.approx(float(torch.softmax(full["brake_logits"][0, k], -1)[1]), abs=1e-5)
+
+
+def test_fitting_the_flag_alone_survives_a_batch_with_nothing_scored():
+    cfg = dataclasses.replace(TINY, heads=dataclasses.replace(TINY.heads, brake=True))
+    model = BEVDriver(cfg).set_trainable(qformer=False, llm="frozen", heads=False, brake=True)
+    c = _clip(1, 2, seed=5)
+    out = model(c["rgb"], c["lidar"], c["speed"], [TEXT])
+    standing = torch.full((1, 2), -100)  # every frame standing: no brake target
+    total, parts = model.loss(out, torch.zeros(1, 2, 5, 2), torch.zeros(1, 2, dtype=torch.long), brake=standing)
+    total.backward()  # only the flag trains: the loss still has a graph
+    assert "brake_ce" not in parts and all(p.grad is not None for p in model.brake_head.parameters())

@@ -133,19 +133,21 @@ def test_pipeline_with_the_brake_flag_trains_it_and_the_agent_reads_it(data, enc
     model, _meta = load_checkpoint(ckpt)
     assert model.cfg.heads.brake and model.cfg.heads.w_brake == 0.5 and model.brake_head is not None
     r = eval_open_loop(ckpt, data, history=8, max_windows=4)
-    assert 0.0 <= r["brake_accuracy"] <= 1.0 and r["brake_positives"] >= 0
+    assert 0.0 <= r["brake_accuracy"] <= 1.0 and 0 <= r["brake_positives"] <= r["brake_frames"] <= r["frames"]
     ds = WindowDataset(data, 8, 8, 1024)
     item = ds[0]
     assert item["brake"].shape == (8,) and item["brake"].dtype == torch.long
 
 
 def test_brake_only_fits_the_flag_and_keeps_every_other_weight(data, encoder_run, tmp_path):
-    base = train(TrainConfig(stage="pipeline", steps=2, save_every=100, **SMALL), data, tmp_path / "base",
-                 init=str(encoder_run[1]), progress=False)
+    base = train(TrainConfig(stage="pipeline", steps=2, save_every=100, max_speed_mps=4.0, **SMALL), data,
+                 tmp_path / "base", init=str(encoder_run[1]), progress=False)
     cfg = TrainConfig(stage="pipeline", steps=2, save_every=100, brake_weight=0.5, brake_only=True, **SMALL)
     ckpt = train(cfg, data, tmp_path / "flag", init=str(base), progress=False)
-    before, after = load_checkpoint(base)[0].state_dict(), load_checkpoint(ckpt)[0].state_dict()
+    before, (model, meta) = load_checkpoint(base)[0].state_dict(), load_checkpoint(ckpt)
+    after = model.state_dict()
     assert all(torch.equal(v, after[k]) for k, v in before.items())  # the driving weights, as they were
+    assert meta["pid"]["max_speed_mps"] == 4.0  # and the controller's settings: the cap of --init is kept
     assert any(k.startswith("brake_head.") for k in after) and not any(k.startswith("brake_head.") for k in before)
 
 
@@ -176,7 +178,8 @@ def test_train_config_rejects_unknown_keys_and_bad_values():
     for bad in ({"stage": "nope"}, {"history": 41}, {"batch_size": 0}, {"qformer": "half"}, {"lateral_loss": "l3"},
                 {"llm_train": "some"}, {"turn_repeat": 0}, {"road_weight": -1.0}, {"waypoint_prior": "accel"},
                 {"longitudinal_loss": "huber"}, {"max_speed_mps": -1.0}, {"max_speed_mps": float("nan")},
-                {"road_weight": float("inf")}, {"brake_weight": -0.1}, {"brake_only": True}):
+                {"road_weight": float("inf")}, {"brake_weight": -0.1}, {"brake_only": True},
+                {"brake_only": True, "brake_weight": 0.5, "stage": "encoder"}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             TrainConfig(**bad)
 
