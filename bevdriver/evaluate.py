@@ -22,6 +22,7 @@ def eval_open_loop(checkpoint: str | Path, data: str | Path, history: int = 16, 
                    batch_size: int = 8, max_windows: int | None = None, threads: int = 2) -> dict:
     from bevdriver.checkpoint import load_checkpoint
     from bevdriver.train import WindowDataset, _collate
+    from langauto.control import PIDConfig
 
     torch.set_num_threads(threads)
     model, meta = load_checkpoint(checkpoint)
@@ -32,8 +33,7 @@ def eval_open_loop(checkpoint: str | Path, data: str | Path, history: int = 16, 
     ade = fde = 0.0
     frames = correct = pos = pos_hit = counted = 0
     brake = {"correct": 0, "pred": 0, "true": 0, "hit": 0, "frames": 0}
-    pid = meta.get("pid", {})
-    flag_p, moving_mps = float(pid.get("brake_flag_p", 0.5)), float(pid.get("brake_flag_min_speed_mps", 0.5))
+    pid = PIDConfig.from_dict(meta.get("pid", {}))  # the controller's threshold and speed, as the agent reads them
     for i in range(0, n, batch_size):
         batch = _collate([ds[j] for j in range(i, min(n, i + batch_size))])
         valid = batch["valid"]  # (B, T)
@@ -50,8 +50,8 @@ def eval_open_loop(checkpoint: str | Path, data: str | Path, history: int = 16, 
         pos_hit += int((pred.bool() & done)[valid].sum())
         counted += int(full.sum())
         if "brake_logits" in out:
-            moving = valid & (batch["speed"] >= moving_mps)  # (B, T)
-            bp = torch.softmax(out["brake_logits"], -1)[..., 1][moving] > flag_p  # (M,)
+            moving = valid & (batch["speed"] >= pid.brake_flag_min_speed_mps)  # (B, T)
+            bp = torch.softmax(out["brake_logits"], -1)[..., 1][moving] > pid.brake_flag_p  # (M,)
             bt = batch["brake"].bool()[moving]  # (M,)
             for k, v in (("correct", bp == bt), ("pred", bp), ("true", bt), ("hit", bp & bt)):
                 brake[k] += int(v.sum())

@@ -128,7 +128,7 @@ class BEVDriver(nn.Module):
         last = text.shape[1] + torch.arange(1, t + 1, device=h.device) * q - 1  # (T,)
         return h[:, last].float()  # (B, T, D)
 
-    def heads(self, h: torch.Tensor, speed: torch.Tensor, vis: torch.Tensor | None = None) -> dict:
+    def heads(self, h: torch.Tensor, speed: torch.Tensor, vis: torch.Tensor) -> dict:
         """h (B, T, D), speed (B, T), vis (B, T, Q, D) each frame's projected queries -> waypoints
         (B, T, K, 2), completion_logits (B, T, 2) and, with the brake flag, brake_logits (B, T, 2): the
         flag reads each frame's own queries (mean), not the history (standing still in the history
@@ -204,9 +204,9 @@ class BEVDriver(nn.Module):
         total = l1 + self.cfg.heads.w_completion * ce
         parts = {"waypoints_l1": l1.item(), "completion_ce": ce.item()}
         if "brake_logits" in out and brake is not None:
-            if bool((brake.to(pred.device)[fm] >= 0).any()):
-                # (F, 2) real frames; a target of -100 (a standing frame in training) is ignored
-                ce_brake = F.cross_entropy(out["brake_logits"][fm], brake.to(pred.device).long()[fm], ignore_index=-100)
+            target = brake.to(pred.device).long()[fm]  # (F,) real frames; -100 (a standing frame in training): ignored
+            if bool((target >= 0).any()):
+                ce_brake = F.cross_entropy(out["brake_logits"][fm], target, ignore_index=-100)
                 total = total + self.cfg.heads.w_brake * ce_brake
                 parts["brake_ce"] = ce_brake.item()
             else:  # nothing scored: a zero that keeps the graph (fitting the flag alone, nothing else has a gradient)

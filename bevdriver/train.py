@@ -291,14 +291,15 @@ def lr_at(step: int, cfg: TrainConfig, peak: float) -> float:
 
 
 def build(cfg: TrainConfig, init: str | None):
-    """(model, pretrain heads or None, optimiser param groups with their peak lrs)."""
+    """(model, pretrain heads or None, optimiser, the param groups' peak lrs, the --init checkpoint's meta or {})."""
     from bevdriver.checkpoint import load_checkpoint
     from bevdriver.config import PRESETS
     from bevdriver.model import BEVDriver
     from bevdriver.pretrain_heads import PretrainHeads
 
+    meta: dict = {}
     if init:
-        model, _meta = load_checkpoint(init)
+        model, meta = load_checkpoint(init)
     else:
         mcfg = PRESETS[cfg.preset]
         if cfg.llm_path:
@@ -335,7 +336,7 @@ def build(cfg: TrainConfig, init: str | None):
         groups = [{"params": [p for p in model.parameters() if p.requires_grad], "peak": cfg.lr}]
         wd = cfg.weight_decay
     opt = torch.optim.AdamW([{"params": g["params"], "lr": g["peak"]} for g in groups], weight_decay=wd)
-    return model, heads, opt, [g["peak"] for g in groups]
+    return model, heads, opt, [g["peak"] for g in groups], meta
 
 
 def loss_of(cfg: TrainConfig, model, heads, batch: dict) -> tuple[torch.Tensor, dict]:
@@ -376,7 +377,7 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
         raise ValueError(f"{out} holds a run of another configuration: use a new --out folder")
     run_file.write_text(json.dumps(stamp, indent=1))
     torch.manual_seed(cfg.seed)
-    model, heads, opt, peaks = build(cfg, init)
+    model, heads, opt, peaks, init_meta = build(cfg, init)
     start = 0
     state_file = out / "state.pt"
     if state_file.exists():  # resume after a kill
@@ -445,7 +446,7 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     plot_log(log_file, out / "loss.png")
     if cfg.stage != "encoder":  # the closed loop keeps the window it was trained on (LLM positions seen)
         model.cfg = dataclasses.replace(model.cfg, history=cfg.history)
-    pid = PIDConfig.from_dict(json.loads((Path(init) / "config.json").read_text()).get("pid", {})) if init else PIDConfig()
+    pid = PIDConfig.from_dict(init_meta.get("pid", {}))
     pid = dataclasses.replace(pid, max_speed_mps=cfg.max_speed_mps or pid.max_speed_mps,  # --init's settings kept
                               brake_flag_min_speed_mps=BRAKE_MOVING_MPS)
     ckpt = save_checkpoint(model, out / "checkpoint", cfg.lidar_points, pid=pid,
