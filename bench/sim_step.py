@@ -41,13 +41,16 @@ def bare_run(world: World, seed: int, steps: int, replay: list | None, states: l
              ) -> tuple[float, int, int]:
     libsumo.start(world.sumo_args)
     libsumo.simulationStep()  # inserts the ego, as World.start does
-    traffic = Traffic(world.demand, random.Random(f"{seed}:traffic"))
-    traffic.populate()
-    if replay is not None:
+    if replay is not None:  # the ego at its start before any traffic, as World.start does
         libsumo.vehicle.setSpeedMode(EGO_ID, 0)
         libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)
         x, y, angle = replay[0]
         libsumo.vehicle.moveToXY(EGO_ID, "", -1, x, y, angle, keepRoute=2)
+        libsumo.simulationStep()
+    traffic = Traffic(world.demand, random.Random(f"{seed}:traffic"))
+    traffic.populate()
+    if replay is not None:
+        libsumo.vehicle.moveToXY(EGO_ID, "", -1, x, y, angle, keepRoute=1)
         libsumo.simulationStep()
     driver = LaneFollower(world.route_path)
     elapsed = 0.0

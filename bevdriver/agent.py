@@ -6,7 +6,9 @@ Each step: the cameras and LiDAR of the Observation go through the dataset contr
 40 frames and predicts five waypoints (ego frame, 0.5 s apart) and P(instruction done); LMDrive's
 two PID controllers (``langauto.control.WaypointController``) turn the waypoints into a control
 (a checkpoint trained with the optional brake flag also brakes where P(brake now) > the
-controller's ``brake_flag_p``).
+controller's ``brake_flag_p``; one with the optional safety heads caps the desired speed by
+``bevdriver.safety.speed_limit``: objects in the waypoints' corridor, a red light; ``safety=False``
+switches that off).
 Nothing else reaches it: no route, no labels, no world state.
 """
 
@@ -22,19 +24,25 @@ class BEVDriverAgent:
     access = "sensors"
     needs_sensors = True
 
-    def __init__(self, checkpoint: str | None = None, threads: int = 1, blank_instruction: bool = False):
+    def __init__(self, checkpoint: str | None = None, threads: int = 1, blank_instruction: bool = False,
+                 safety: bool = True):
         import torch
 
         # one thread on purpose: with a second process busy beside it, OpenMP spin-waiting made a
         # ResNet-18 over four cameras 20x slower at 2 threads than at 1 (measured)
         torch.set_num_threads(max(1, int(threads)))
         from bevdriver.checkpoint import load_checkpoint
+        from bevdriver.safety import SafetyConfig
         from langauto.control import PIDConfig, WaypointController
 
         folder = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         self.model, meta = load_checkpoint(folder)
         self.lidar_points = int(meta.get("lidar_points", 4096))
         self.controller = WaypointController(PIDConfig.from_dict(meta.get("pid", {})))
+        # the safety layer (not the paper's): a checkpoint with the safety heads and their rule, unless switched off
+        self.safety = SafetyConfig.from_dict(meta["safety"]) if (
+            safety and "safety" in meta and self.model.safety_head is not None) else None
+        self.last_limit: tuple[float, str] | None = None  # (speed cap m/s, why) of the last step, with the layer
         self.blank_instruction = bool(blank_instruction)  # the language ablation: the model reads ""
         self.last_waypoints = None  # (5, 2) ego frame, for whoever draws them
         self.last_p_done = 0.0
@@ -43,6 +51,7 @@ class BEVDriverAgent:
     def reset(self, info) -> None:
         self.model.new_episode()
         self.controller.reset()
+        self.last_limit = None
 
     def act(self, obs):
         from bevdriver.data import frame_inputs
@@ -52,5 +61,12 @@ class BEVDriverAgent:
         cams = x["rgb"].permute(0, 2, 3, 1)  # (4, 3, H, W) -> (4, H, W, 3) uint8
         text = "" if self.blank_instruction else obs.instruction
         out = self.model.step(cams, x["lidar"], obs.speed_mps, text)
-        self.last_waypoints, self.last_p_done, self.last_p_brake = out
-        return self.controller.step(out.waypoints, obs.speed_mps, out.p_brake)
+        self.last_waypoints, self.last_p_done, self.last_p_brake = out.waypoints, out.p_done, out.p_brake
+        limit = None
+        if self.safety is not None:
+            from bevdriver.safety import speed_limit
+
+            seen = out.perception
+            self.last_limit = speed_limit(seen.detection, seen.p_light, seen.p_junction, out.waypoints, self.safety)
+            limit = self.last_limit[0]
+        return self.controller.step(out.waypoints, obs.speed_mps, out.p_brake, limit)

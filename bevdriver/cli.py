@@ -4,6 +4,7 @@
 bevdriver build-llm OUT                     the tiny Llama + BPE tokenizer as a local HF folder
 bevdriver train-encoder --data D --out RUN  stage 1 (bevdriver.train encoder)
 bevdriver train --data D --init CKPT --out RUN [--end-to-end]   stage 2 (or the stage-3 ablation)
+bevdriver train-safety --data D --init CKPT --out RUN           the optional safety heads (bevdriver.safety)
 bevdriver eval-open-loop --checkpoint CKPT --data VAL          ADE / FDE / completion accuracy
 ```
 Every training option of :class:`bevdriver.train.TrainConfig` is a flag (``--steps``, ``--batch-size`` ...).
@@ -28,6 +29,10 @@ def main(argv: list[str] | None = None) -> int:
 
         rest = [a for a in argv[1:] if a != "--end-to-end"]
         return train_main(["end_to_end" if "--end-to-end" in argv else "pipeline", *rest])
+    if argv and argv[0] == "train-safety":
+        from bevdriver.train_safety import main as safety_main
+
+        return safety_main(argv[1:])
     if argv and argv[0] == "build-llm":
         from bevdriver.llm import main as llm_main
 
@@ -37,7 +42,8 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     for name, text in (("build-llm", "the tiny LLM as a local HF folder"), ("train-encoder", "stage 1"),
-                       ("train", "stage 2 (--end-to-end: the stage-3 ablation)")):
+                       ("train", "stage 2 (--end-to-end: the stage-3 ablation)"),
+                       ("train-safety", "the optional safety heads on a trained checkpoint's encoder")):
         sub.add_parser(name, help=text, add_help=False)
     ev = sub.add_parser("eval-open-loop", help="ADE/FDE of the waypoints and completion accuracy on a dataset",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)

@@ -127,6 +127,7 @@ class HeadsConfig:
     speed_prior: bool = False  # GRU steps on top of driving on at the current speed (bevdriver.heads)
     brake: bool = False  # a brake flag head beside them (not the paper's): P(brake now), trained on the expert's brake
     w_brake: float = 0.5  # ... its CE weight in the loss, when there is one
+    safety: bool = False  # InterFuser's perception heads on the encoder's tokens for a safety layer (bevdriver.safety)
 
 
 @dataclass(frozen=True)

@@ -85,6 +85,12 @@ def frame_inputs(frame: FrameArrays, lidar_points: int) -> dict[str, torch.Tenso
             "lidar": torch.from_numpy(pts), "lidar_valid": torch.from_numpy(valid)}
 
 
+def light_label(meas: dict) -> int:
+    """A frame's light target (LIGHT_CLASSES index) from its measurements: ``light_state`` (before format 2,
+    ``affected_light_state``: the same 40 m rule)."""
+    return D.light_class(meas["light_state"] if "light_state" in meas else meas["affected_light_state"])
+
+
 def _episodes(root: Path) -> list[Path]:
     index = root / "index.json"
     episodes = json.loads(index.read_text()) if index.exists() else []
@@ -162,10 +168,9 @@ class FrameDataset(Dataset):
         e, step = self.index[i]
         folder = D.frame_dir(self.episodes[e], step)
         meas = D.read_measurements(folder)
-        light = meas.get("light_state", meas["affected_light_state"])  # before format 2: the same 40 m rule
         return {**frame_inputs(D.read_frame(folder), self.lidar_points),
                 "detection": torch.from_numpy(D.read_detection(folder)),  # (20, 20, 7)
-                "light_state": torch.tensor(D.light_class(light)),
+                "light_state": torch.tensor(light_label(meas)),
                 "stop_sign": torch.tensor(int(meas["is_stop_sign_present"])),
                 "junction": torch.tensor(int(meas["is_junction"])),
                 "semantic": torch.from_numpy(D.read_semantic(folder, self.semantic_camera)),  # (H, W) uint8

@@ -31,6 +31,7 @@ from bevdriver.encoder import BEVEncoder
 from bevdriver.heads import FlagHead, WaypointGRU
 from bevdriver.llm import decoder_of, load_llm
 from bevdriver.qformer import BEVQFormer
+from bevdriver.safety import SafetyHeads
 
 
 class BEVDriver(nn.Module):
@@ -54,6 +55,9 @@ class BEVDriver(nn.Module):
         self.brake_head: FlagHead | None = None
         if cfg.heads.brake:
             self.add_brake_head()
+        self.safety_head: SafetyHeads | None = None
+        if cfg.heads.safety:
+            self.add_safety_heads()
         self.freeze_encoder = False
         self._frozen: list[nn.Module] = []  # kept in eval mode by train()
         self.new_episode()
@@ -65,6 +69,13 @@ class BEVDriver(nn.Module):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.cfg.seed + 5)
             self.brake_head = FlagHead(d_llm, self.cfg.heads.completion_hidden).to(self.device)
+
+    def add_safety_heads(self) -> None:
+        """InterFuser's perception heads for the safety layer (``cfg.heads.safety``, bevdriver.safety), from
+        their own seed: the same parameters whether built with the model or added to a trained one."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.cfg.seed + 6)
+            self.safety_head = SafetyHeads(self.cfg.encoder).to(self.device)
 
     # ---- training ---------------------------------------------------------------------------------
     def set_trainable(self, encoder: bool = False, qformer: bool | str = True, llm: str = "lora", heads: bool = True,
@@ -80,7 +91,7 @@ class BEVDriver(nn.Module):
         self.freeze_encoder = not encoder
         self._frozen = [m for m, on in ((self.encoder, encoder), (self.qformer, bool(qformer)), (self.llm, llm != "frozen"),
                                         (self.waypoint_head, heads), (self.completion_head, heads),
-                                        (self.brake_head, brake)) if not on and m is not None]
+                                        (self.brake_head, brake), (self.safety_head, False)) if not on and m is not None]
         self.encoder.requires_grad_(encoder)
         for name, p in self.qformer.named_parameters():  # "query": the query side only, MiniLM's text side kept
             p.requires_grad_(qformer is True or (qformer == "query" and any(
@@ -92,6 +103,8 @@ class BEVDriver(nn.Module):
         self.completion_head.requires_grad_(heads)
         if self.brake_head is not None:
             self.brake_head.requires_grad_(brake)
+        if self.safety_head is not None:  # fitted on its own (bevdriver.train_safety), never by these stages
+            self.safety_head.requires_grad_(False)
         return self.train(self.training)
 
     def train(self, mode: bool = True):
@@ -227,7 +240,8 @@ class BEVDriver(nn.Module):
         """One closed-loop step. cameras: (4, H, W, 3) uint8 (front, left, right, rear; numpy or tensor) or a
         dict name -> (H, W, 3) (``Observation.cameras``); lidar (P, 4) float32 ego frame; speed m/s.
         Returns StepOutput(waypoints (5, 2) float32 ego frame m, p_done = P(instruction completed),
-        p_brake = P(brake now), None without the brake flag). ``timings``,
+        p_brake = P(brake now), None without the brake flag, perception: the safety heads' view of the new
+        frame, None without them). ``timings``,
         when given, receives the seconds spent in encoder / qformer / llm / heads."""
         tick = time.perf_counter()
         dev = self.device
@@ -239,6 +253,12 @@ class BEVDriver(nn.Module):
         rgb = cams.to(dev).permute(0, 3, 1, 2)[None]  # (1, 4, 3, H, W)
         pts = torch.as_tensor(np.asarray(lidar, dtype=np.float32)).to(dev)[None]  # (1, P, 4)
         bev = self.encoder(rgb, pts)  # (1, S, d_enc)
+        seen = None
+        if self.safety_head is not None:
+            s = self.safety_head(bev)
+            seen = Perception(s["detection"][0].cpu().numpy(),  # (20, 20, 7)
+                              torch.softmax(s["light_logits"][0], -1).cpu().numpy(),  # (4,)
+                              float(torch.sigmoid(s["junction_logit"][0])))
         t_enc = time.perf_counter()
         if instruction != self._instruction:
             self._new_instruction(instruction)
@@ -257,7 +277,7 @@ class BEVDriver(nn.Module):
             for k, v in (("encoder", t_enc - tick), ("qformer", t_q - t_enc), ("llm", t_llm - t_q),
                          ("heads", time.perf_counter() - t_llm)):
                 timings[k] = timings.get(k, 0.0) + v
-        return StepOutput(wp, p_done, p_brake)
+        return StepOutput(wp, p_done, p_brake, seen)
 
     def _new_instruction(self, instruction: str) -> None:
         q_ids, q_mask = self.qformer.tokenize([instruction], self.device)  # (1, Lq)
@@ -272,10 +292,19 @@ class BEVDriver(nn.Module):
             self._frames = deque(zip(bev.split(1), vis.unbind(0)), maxlen=self.cfg.history)
 
 
+class Perception(NamedTuple):
+    """What the safety heads see in the new frame (bevdriver.safety)."""
+
+    detection: np.ndarray  # (20, 20, 7) float32 grid, occupancy in [0, 1] (labels.py layout)
+    p_light: np.ndarray  # (4,) over LIGHT_CLASSES
+    p_junction: float  # P(the ego is inside a junction)
+
+
 class StepOutput(NamedTuple):
     waypoints: np.ndarray  # (5, 2) float32, ego frame (x forward, y left), m, 0.5 s apart
     p_done: float  # P(the current instruction is completed)
     p_brake: float | None  # P(brake now); None without the brake flag
+    perception: Perception | None = None  # the safety heads' outputs; None without them
 
 
 def parameter_counts(model: BEVDriver) -> dict[str, int]:
@@ -283,7 +312,8 @@ def parameter_counts(model: BEVDriver) -> dict[str, int]:
     counts = {name: sum(p.numel() for p in mod.parameters())
               for name, mod in (("encoder", model.encoder), ("qformer", model.qformer), ("proj", model.proj),
                                 ("llm", model.llm), ("waypoint_head", model.waypoint_head),
-                                ("completion_head", model.completion_head), ("brake_head", model.brake_head))
+                                ("completion_head", model.completion_head), ("brake_head", model.brake_head),
+                                ("safety_head", model.safety_head))
               if mod is not None}
     counts["llm_lora"] = sum(p.numel() for n, p in model.llm.named_parameters() if "lora_" in n)
     counts["total"] = sum(p.numel() for p in model.parameters())

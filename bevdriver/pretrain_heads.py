@@ -2,8 +2,9 @@
 
 - detection: InterFuser's 20 x 20 x 7 grid (labels.py layout: row 0 farthest ahead, column 0
   farthest left; channels occupancy, dx, dy, yaw, length, width, speed), each BEV token decoding its
-  (20/G) x (20/G) block of cells. L1 loss: occupancy (after a sigmoid) over all cells, the other six
-  channels only where the target cell is occupied.
+  (20/G) x (20/G) block of cells. InterFuser's balanced L1: occupancy (after a sigmoid) averaged over
+  the occupied cells and over the empty ones apart (half each), the other six channels only where the
+  target cell is occupied (``detection_loss``).
 - traffic light: CE over ``LIGHT_CLASSES`` (red, yellow, green, none-or-off) from the light token.
 - front-view semantic segmentation: a PSP head (pyramid pooling at 1, 2, 3, 6) over the front
   camera's stride-8 backbone map joined with the encoder's front-camera tokens; focal loss with the
@@ -68,9 +69,7 @@ class PretrainHeads(nn.Module):
         detection (B, 20, 20, 7), light_logits (B, 4), seg_logits (B, 23, h/8, w/8), embedding (B, e),
         road_logits (B, 4, 20, 20)."""
         b, g, s = tokens.shape[0], self.enc.bev_grid, self.block
-        grid = self.detection(tokens[:, :g * g])  # (B, G*G, s*s*7)
-        det = grid.view(b, g, g, s, s, DET_CHANNELS).permute(0, 1, 3, 2, 4, 5).reshape(b, DET_GRID, DET_GRID, -1)
-        det = torch.cat([torch.sigmoid(det[..., :1]), det[..., 1:]], dim=-1)  # (B, 20, 20, 7)
+        det = detection_grid(self.detection(tokens[:, :g * g]), g)  # (B, 20, 20, 7)
         s8 = aux["front_s8"]  # (B, C8, h8, w8)
         ctx = F.interpolate(aux["front_tokens"], size=s8.shape[-2:], mode="bilinear", align_corners=False)
         seg = self.segmentation(torch.cat([s8, ctx], dim=1))  # (B, 23, h8, w8)
@@ -80,12 +79,26 @@ class PretrainHeads(nn.Module):
                 "embedding": self.contrast(tokens[:, -1]), "road_logits": road}
 
 
+def detection_grid(per_token: torch.Tensor, g: int) -> torch.Tensor:
+    """(B, G*G, s*s*7) decoded per BEV token -> the (B, 20, 20, 7) grid (row 0 farthest ahead), its
+    occupancy through a sigmoid; each token decodes its s x s block of cells (s = 20 / G)."""
+    b, s = per_token.shape[0], DET_GRID // g
+    det = per_token.view(b, g, g, s, s, DET_CHANNELS).permute(0, 1, 3, 2, 4, 5).reshape(b, DET_GRID, DET_GRID, -1)
+    return torch.cat([torch.sigmoid(det[..., :1]), det[..., 1:]], dim=-1)  # (B, 20, 20, 7)
+
+
 def detection_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """L1 on (B, 20, 20, 7): occupancy everywhere, box/speed channels where the target is occupied."""
+    """InterFuser's balanced L1 on (B, 20, 20, 7): half the occupancy error averaged over the occupied cells
+    plus half its average over the empty ones, and the box/speed channels' error over the occupied cells.
+
+    A plain mean over all cells (this code before 2026-12-16) has its minimum at "nothing anywhere":
+    0.4 % of the cells hold an object, and an encoder pre-trained on it carried no object positions
+    (held out, a head fitted on its tokens found 0.2 % of the occupied cells)."""
     occ = target[..., 0] > 0.5  # (B, 20, 20)
-    loss = (pred[..., 0] - target[..., 0]).abs().mean()
+    err = (pred[..., 0] - target[..., 0]).abs()  # (B, 20, 20)
+    loss = 0.5 * err[~occ].mean() if (~occ).any() else err.sum() * 0.0
     if occ.any():
-        loss = loss + (pred[..., 1:] - target[..., 1:]).abs()[occ].mean()
+        loss = loss + 0.5 * err[occ].mean() + (pred[..., 1:] - target[..., 1:]).abs()[occ].mean()
     return loss
 
 

@@ -449,8 +449,13 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     pid = PIDConfig.from_dict(init_meta.get("pid", {}))
     pid = dataclasses.replace(pid, max_speed_mps=cfg.max_speed_mps or pid.max_speed_mps,  # --init's settings kept
                               brake_flag_min_speed_mps=BRAKE_MOVING_MPS)
-    ckpt = save_checkpoint(model, out / "checkpoint", cfg.lidar_points, pid=pid,
-                           extra={"trained": {"stage": cfg.stage, "steps": cfg.steps, "data": stamp["data"]}})
+    extra = {"trained": {"stage": cfg.stage, "steps": cfg.steps, "data": stamp["data"]}}
+    if model.safety_head is not None and cfg.stage == "pipeline" and "safety" in init_meta:
+        extra["safety"] = init_meta["safety"]  # the encoder stayed frozen: the safety heads still read it
+    elif model.safety_head is not None:  # the encoder moved (or no rule came with it): fit them again
+        model.safety_head = None
+        model.cfg = dataclasses.replace(model.cfg, heads=dataclasses.replace(model.cfg.heads, safety=False))
+    ckpt = save_checkpoint(model, out / "checkpoint", cfg.lidar_points, pid=pid, extra=extra)
     return ckpt
 
 

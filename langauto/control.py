@@ -21,8 +21,9 @@ from sumo_scenarios.ego import Control, EgoParams
 
 
 def pure_pursuit(ego, path_xy: np.ndarray, path_s: np.ndarray, s_m: float, lookahead_m: float,
-                 params: EgoParams) -> float:
-    """Steering (CARLA sign, + right) toward the path point ``lookahead_m`` ahead of ``s_m``.
+                 params: EgoParams, offset_m: float = 0.0) -> float:
+    """Steering (CARLA sign, + right) toward the path point ``lookahead_m`` ahead of ``s_m``, moved
+    ``offset_m`` to the path's left (world frame, + left of the path's heading there).
 
     Pure pursuit about the rear axle (where a kinematic bicycle turns about), so the car's
     front does not cut the inside of tight corners.
@@ -31,6 +32,13 @@ def pure_pursuit(ego, path_xy: np.ndarray, path_s: np.ndarray, s_m: float, looka
     rx, ry = ego.x_m - c * params.wheelbase_m / 2, ego.y_m - s * params.wheelbase_m / 2  # rear axle
     target = min(s_m + lookahead_m, path_s[-1])
     tx, ty = np.interp(target, path_s, path_xy[:, 0]), np.interp(target, path_s, path_xy[:, 1])
+    if offset_m:
+        a = min(target + 0.5, path_s[-1]) - 1.0
+        hx = np.interp(a + 1.0, path_s, path_xy[:, 0]) - np.interp(a, path_s, path_xy[:, 0])
+        hy = np.interp(a + 1.0, path_s, path_xy[:, 1]) - np.interp(a, path_s, path_xy[:, 1])
+        norm = math.hypot(hx, hy)
+        if norm > 1e-6:
+            tx, ty = tx - offset_m * hy / norm, ty + offset_m * hx / norm
     dx, dy = tx - rx, ty - ry
     lx, ly = c * dx + s * dy, -s * dx + c * dy  # rear-axle frame
     curvature = 2.0 * ly / max(lx * lx + ly * ly, 1e-3)
@@ -130,7 +138,7 @@ class ControlTrace:
 class WaypointController:
     """BEVDriver's waypoints -> Control: a turn PID on the aim bearing and a speed PID (LMDrive's rules).
 
-    ``step(waypoints, speed_mps, p_brake=None)`` with waypoints (K >= 2, 2) in the ego frame (x forward, y left,
+    ``step(waypoints, speed_mps, p_brake=None, speed_limit_mps=None)`` with waypoints (K >= 2, 2) in the ego frame (x forward, y left,
     m), ``waypoint_dt_s`` apart. desired speed = |wp0 - wp1| / dt; aim = (wp0 + wp1) / 2;
     angle = bearing of the aim in degrees / 90, + right (CARLA's steer sign; LMDrive computes
     degrees(pi/2 - atan2(forward, right)) / 90 in its own frame, the same for aims ahead);
@@ -138,7 +146,8 @@ class WaypointController:
     0, 0.75); brake (full, throttle 0) when desired < 0.1 m/s or speed / desired > 1.1, or, given a
     model's ``p_brake`` = P(brake now) (the optional brake flag), when it is above ``brake_flag_p``
     while the car moves at ``brake_flag_min_speed_mps`` or more (standing, the waypoints decide).
-    Stateful: ``reset()`` at the start of each route.
+    ``speed_limit_mps`` (a safety layer's cap, e.g. ``bevdriver.safety``) caps the desired speed like
+    ``max_speed_mps``: 0 brakes. Stateful: ``reset()`` at the start of each route.
     """
 
     def __init__(self, cfg: PIDConfig = PIDConfig()):
@@ -152,7 +161,8 @@ class WaypointController:
         self.speed.reset()
         self.last = None
 
-    def step(self, waypoints: np.ndarray, speed_mps: float, p_brake: float | None = None) -> Control:
+    def step(self, waypoints: np.ndarray, speed_mps: float, p_brake: float | None = None,
+             speed_limit_mps: float | None = None) -> Control:
         cfg = self.cfg
         wp = np.asarray(waypoints, dtype=np.float64)
         if wp.ndim != 2 or wp.shape[0] < 2 or wp.shape[1] != 2 or not np.all(np.isfinite(wp)):
@@ -163,6 +173,10 @@ class WaypointController:
             raise ValueError(f"p_brake: expected a finite probability, got {p_brake!r}")
         if cfg.max_speed_mps > 0:
             desired = min(desired, cfg.max_speed_mps)
+        if speed_limit_mps is not None:
+            if math.isnan(speed_limit_mps) or speed_limit_mps < 0:
+                raise ValueError(f"speed_limit_mps: expected a speed >= 0 (inf: none), got {speed_limit_mps!r}")
+            desired = min(desired, float(speed_limit_mps))
         brake = desired < cfg.brake_speed_mps or desired <= 0.0 or speed / desired > cfg.brake_ratio
         if p_brake is not None and speed >= cfg.brake_flag_min_speed_mps:
             brake = brake or p_brake > cfg.brake_flag_p

@@ -169,6 +169,11 @@ def _chain(rng: random.Random, net_path: Path, pool, target_m: float,
     return tuple(edges) if length >= target_m else None
 
 
+def _turns_around(plan) -> bool:
+    """Whether the planned route takes a turnaround connection (SUMO direction 't') anywhere."""
+    return any(st.kind == "junction" and st.direction == "t" for st in plan.steps)
+
+
 def _reverse(edge_id: str) -> str:
     a, _, b = edge_id.partition("_")
     return f"{b}_{a}"
@@ -176,7 +181,7 @@ def _reverse(edge_id: str) -> str:
 
 def generate(town: str, tier: str, count: int, seed: int, weathers: tuple[str, ...] = WEATHERS,
              prefix: str = "") -> list[Route]:
-    """``count`` routes of ``tier`` in ``town``, each with real manoeuvres, drawn from ``seed``."""
+    """``count`` routes of ``tier`` in ``town``, each with real manoeuvres and no U-turn, drawn from ``seed``."""
     lo, hi = TIERS[tier]
     files = resolve_net(town)
     rng = random.Random(f"{seed}:{map_label(town)}:{tier}")  # a map file: by its name, wherever it lies
@@ -202,6 +207,8 @@ def generate(town: str, tier: str, count: int, seed: int, weathers: tuple[str, .
         last = max(i for i, st in enumerate(plan.steps) if st.kind != "junction" and st.start_s_m < end)
         edges = edges[: edges.index(plan.steps[last].edge_id) + 1]  # drop edges past the end
         plan = plan_route(files.net, edges)
+        if _turns_around(plan):
+            continue  # LangAuto's routes never turn around (a dead end's U-turn is tighter than a car's circle)
         end = min(end, plan.length_m - 1.0)
         if not lo <= end - start < hi:
             continue

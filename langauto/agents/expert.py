@@ -6,6 +6,7 @@ controllers are plain numpy (pure pursuit and a speed loop), separate from its p
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -29,6 +30,14 @@ def _reaches(o, seg: np.ndarray, reach_m: float, horizon_s: float, step_s: float
             if np.min(np.hypot(seg[:, 0] - px, seg[:, 1] - py)) < reach_m:
                 return True
     return False
+
+
+CURVE_ARC_M = 4.0  # the expert's curvature estimate: heading change over this much path
+LEVEL_M = 3.0  # actors whose road is this much above or below ours are on another level
+# the car runs wide of pure pursuit's arc in bends (the steering's 3 rad/s, the slip of the box-centre model):
+# its aim point moves into the bend by this x lookahead^2 x curvature / 2 (measured on five long routes:
+# 0.7 halves the 99th-percentile lateral error's excess; 1.2 overshoots)
+LEAD_GAIN = 0.7
 
 
 @dataclass
@@ -69,13 +78,23 @@ class ExpertAgent(Agent):
     def act(self, obs: Observation) -> Control:
         st = obs.state
         e = st.ego
+        # actors above the tunnel or below the bridge it is on are on another level (off the network the ego's
+        # height is not known: its z_m is 0, and every actor counts)
+        if e.edge_id and any(abs(a.z_m - e.z_m) > LEVEL_M for a in st.actors):
+            st = dataclasses.replace(st, actors=tuple(a for a in st.actors if abs(a.z_m - e.z_m) <= LEVEL_M))
         s = self.progress.update(e.x_m, e.y_m)
         path_xy, path_s = self.info.path_xy, self.info.path_s_m
-        steer = pure_pursuit(e, path_xy, path_s, s, max(3.5, 0.6 * e.speed_mps + 2.5), self.params)
         target = self.cruise_mps
         if any(a - 12.0 <= s <= b + 2.0 for a, b in self.info.junction_spans_m):
             target = min(target, self.turn_mps)
-        target = min(target, self._curve_limit(s))
+        bend = self._curve_limit(s)
+        target = min(target, bend)
+        # in bends it looks less far ahead and aims a little into the bend, so the box stays in its lane (a
+        # 5 m lookahead on pure pursuit alone left it 0.5-0.9 m off the centreline, into the oncoming lane)
+        lookahead = max(2.5, 0.35 * e.speed_mps + 1.5) if bend < self.cruise_mps else max(3.5, 0.6 * e.speed_mps + 2.5)
+        kappa = self._signed_curvature(s + lookahead)  # + left
+        offset = max(-1.0, min(1.0, LEAD_GAIN * lookahead ** 2 * kappa / 2))  # into the bend
+        steer = pure_pursuit(e, path_xy, path_s, s, lookahead, self.params, offset)
         for light in st.lights[:1]:
             if light.state in ("red", "yellow") and light.distance_m > -1.0:
                 if light.state == "red" or light.distance_m > e.speed_mps ** 2 / (2 * 4.0):
@@ -139,15 +158,37 @@ class ExpertAgent(Agent):
         return math.sqrt(2.0 * self.decel_mps2 * max(distance_m, 0.0))
 
     def _curve_limit(self, s: float) -> float:
+        """The speed for 2.2 m/s^2 of lateral acceleration on the sharpest bend of the next 18 m.
+
+        Curvature is the heading change over ``CURVE_ARC_M`` of path: a junction's centreline is a chain
+        of chords whose single kinks (20-30 degrees at a 1 m step) are not a 2 m radius."""
         path_xy, path_s = self.info.path_xy, self.info.path_s_m
-        ahead = (path_s > s) & (path_s < s + 18.0)
-        pts = path_xy[ahead]
+        ahead = (path_s > s) & (path_s < s + 18.0 + CURVE_ARC_M)
+        pts, ps = path_xy[ahead], path_s[ahead]
         if len(pts) < 4:
             return math.inf
-        head = np.unwrap(np.arctan2(np.diff(pts[:, 1]), np.diff(pts[:, 0])))
-        seg = np.maximum(np.linalg.norm(np.diff(pts, axis=0), axis=1)[1:], 0.5)
-        k = float(np.max(np.abs(np.diff(head)) / seg))
+        head = np.unwrap(np.arctan2(np.diff(pts[:, 1]), np.diff(pts[:, 0])))  # (K-1,) of each segment
+        mid = (ps[1:] + ps[:-1]) / 2
+        j = np.searchsorted(mid, mid + CURVE_ARC_M)  # the segment an arc further on
+        ok = j < len(mid)
+        if not ok.any():
+            return math.inf
+        k = float(np.max(np.abs(head[j[ok]] - head[ok]) / np.maximum(mid[j[ok]] - mid[ok], 0.5)))
         return math.sqrt(2.2 / k) if k > 1e-3 else math.inf
+
+    def _signed_curvature(self, s: float) -> float:
+        """The path's curvature (1/m, + left) around ``s``: heading change over ``CURVE_ARC_M``."""
+        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        a, b = s - CURVE_ARC_M / 2, s + CURVE_ARC_M / 2
+        if a < path_s[0] or b > path_s[-1]:
+            return 0.0
+
+        def heading(u: float) -> float:
+            dx = np.interp(u + 0.5, path_s, path_xy[:, 0]) - np.interp(u - 0.5, path_s, path_xy[:, 0])
+            dy = np.interp(u + 0.5, path_s, path_xy[:, 1]) - np.interp(u - 0.5, path_s, path_xy[:, 1])
+            return math.atan2(dy, dx)
+
+        return math.remainder(heading(b) - heading(a), 2 * math.pi) / CURVE_ARC_M
 
     def _walkers_clear(self, st, s0: float, s1: float, horizon_s: float = 5.0) -> bool:
         """No pedestrian or cyclist on, or within ``horizon_s`` of walking onto, the path from s0 to s1."""

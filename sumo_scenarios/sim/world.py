@@ -30,8 +30,9 @@ from sumo_scenarios.demand import EGO_TYPE, write_demand
 from sumo_scenarios.ego import Control, EgoMotion, EgoParams, bicycle_step
 from sumo_scenarios.geometry import Bitmap, box_corners, box_points, boxes_overlap
 from sumo_scenarios.scenario import Scenario, ScenarioError
-from sumo_scenarios.sim.common import (DT_S, EGO_ID, LIGHT_RANGE_M, LIGHT_STATES, MAP_TOLERANCE_M, PEDESTRIAN_BOX_M,
-                                       STEPS_PER_S, VAR, actor_kind, sumo_angle, yaw_of)
+from sumo_scenarios.sim.common import (DT_S, EGO_ID, GRADE_SEPARATION_M, JUNCTION_MAP_TOLERANCE_M, LIGHT_RANGE_M,
+                                       LIGHT_STATES, MAP_TOLERANCE_M, PEDESTRIAN_BOX_M, STEPS_PER_S,
+                                       SUMO_CONTACT_TOLERANCE_M, VAR, actor_kind, sumo_angle, yaw_of)
 from sumo_scenarios.sim.events import make_event
 from sumo_scenarios.sim.state import (Actor, Collision, EgoState, EventFired, LightPassed, RoutePath, TrafficLight,
                                       WorldState)
@@ -126,8 +127,6 @@ class World:
                                 " ".join(self.route))
         libsumo.vehicle.setSpeedMode(EGO_ID, 0)
         libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)
-        self.traffic = Traffic(self.demand, random.Random(f"{self.scenario.seed}:traffic"))
-        self.traffic.populate()
         self.route_path = self._route_path()
         start_s = self.start_s_m if self.start_s_m is not None else min(self.params.length_m / 2 + 2.0,
                                                                         self.route_path.length_m / 2)
@@ -154,10 +153,17 @@ class World:
                                           VAR["vclass"]])
         libsumo.vehicle.subscribeContext(EGO_ID, libsumo.CMD_GET_PERSON_VARIABLE, self.actor_radius_m,
                                          [VAR["pos"], VAR["angle"], VAR["speed"]])
+        # the ego stands at its start before any traffic is inserted: SUMO's free places and safe departure
+        # speeds then leave room for it (inserted first, a car could start at speed just behind that spot)
+        self._place_ego()
+        libsumo.simulationStep()
+        self.traffic = Traffic(self.demand, random.Random(f"{self.scenario.seed}:traffic"))
+        self.traffic.populate()
         self._place_ego()
         libsumo.simulationStep()
         self.step_index = 0
         self._sub = libsumo.vehicle.getSubscriptionResults(EGO_ID)
+        self._z = self._sub[VAR["pos"]][2]  # the road's height under the ego from the first step on
         for ev in self._events:
             ev.setup(self)
         return self._observe()
@@ -290,9 +296,13 @@ class World:
         """Keep the ego's SUMO route equal to where it actually goes."""
         sx, sy, self._z = self._sub[VAR["pos"]]
         edge = self._sub[VAR["road"]]
-        mapped_ok = math.hypot(sx - self._front[0], sy - self._front[1]) < MAP_TOLERANCE_M
+        off_m = math.hypot(sx - self._front[0], sy - self._front[1])
         was_free = not self._on_route
-        self._on_route = mapped_ok and bool(edge)
+        # inside a junction SUMO's lane shapes are coarse chords of the turn: a car on its route cuts them by
+        # more than the tolerance, and a free re-mapping would put it on a crossing lane with another route
+        # (SUMO's drivers then take it for traffic on that lane, not for a foe on their conflict area)
+        tolerance = JUNCTION_MAP_TOLERANCE_M if edge.startswith(":") and not was_free else MAP_TOLERANCE_M
+        self._on_route = bool(edge) and off_m < tolerance
         if not was_free or not edge or edge.startswith(":"):
             return
         if edge not in self._sub[VAR["edges"]]:
@@ -319,13 +329,17 @@ class World:
         else:
             self._ego_junction = None
         contacts: dict[str, tuple] = {}  # other id -> (kind, source, x, y) of the contact's other party
+        by_id = {a.id: a for a in actors}
         for c in libsumo.simulation.getCollisions():
             if EGO_ID in (c.collider, c.victim):
                 other = c.victim if c.collider == EGO_ID else c.collider
-                contacts[other] = ("", "sumo", None)
+                if other not in by_id or boxes_bear_out(corners, by_id[other]):
+                    contacts[other] = ("", "sumo", None)
         ego_box = None
         for a in actors:
             if a.id in contacts or math.hypot(a.x_m - m.x_m, a.y_m - m.y_m) > 8.0:
+                continue
+            if abs(a.z_m - self._z) > GRADE_SEPARATION_M:  # in the tunnel under (or on the bridge over) us
                 continue
             if ego_box is None:
                 ego_box = np.array(corners)  # (4, 2)
@@ -541,6 +555,16 @@ class World:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def boxes_bear_out(ego_corners, actor: Actor) -> bool:
+    """Whether our boxes confirm a contact SUMO reports between the ego and ``actor``.
+
+    SUMO checks its own picture of the ego: a box bent along the lane it is mapped to, which on a
+    junction's chord lies beside our car. A report counts where the two boxes come within
+    ``SUMO_CONTACT_TOLERANCE_M``; one with our boxes metres apart is not a contact."""
+    theirs = SPolygon(box_points(actor.x_m, actor.y_m, actor.yaw_rad, actor.length_m, actor.width_m))
+    return SPolygon(ego_corners).distance(theirs) <= SUMO_CONTACT_TOLERANCE_M
 
 
 def _junction_of(internal_lane: str) -> str:

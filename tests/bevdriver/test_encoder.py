@@ -141,3 +141,36 @@ def test_road_layout_target_and_head():
     with_road = dataclasses.replace(TINY.pretrain, w_road=0.5)
     total, parts = pretrain_loss(heads(tokens, aux), targets, with_road)
     assert parts["road"] > 0 and torch.isfinite(total)
+
+
+def test_the_detection_loss_is_balanced_so_nothing_anywhere_is_no_minimum():
+    """InterFuser's balanced L1: with 2 of 400 cells occupied, predicting "nothing" costs 0.5 (a plain mean
+    over the cells would charge 0.005 and keep it there); fitted freely, the grid finds both objects."""
+    from bevdriver.pretrain_heads import detection_loss
+
+    target = torch.zeros(1, 20, 20, 7)
+    target[0, 5, 10, 0] = target[0, 12, 3, 0] = 1.0
+    nothing = torch.zeros(1, 20, 20, 7)
+    assert float(detection_loss(nothing, target)) == pytest.approx(0.5)
+    assert float(detection_loss(target.clone(), target)) == pytest.approx(0.0)
+    logits = torch.full((1, 20, 20, 7), -3.0, requires_grad=True)
+    opt = torch.optim.SGD([logits], lr=50.0)
+    for _ in range(30):
+        pred = torch.cat([torch.sigmoid(logits[..., :1]), logits[..., 1:]], dim=-1)
+        opt.zero_grad()
+        detection_loss(pred, target).backward()
+        opt.step()
+    occ = torch.sigmoid(logits[0, ..., 0]) > 0.5
+    assert occ[5, 10] and occ[12, 3] and int(occ.sum()) == 2
+
+    def plain_mean(pred, target):  # the loss before 2026-12-16: one mean over all 400 cells
+        return (pred[..., 0] - target[..., 0]).abs().mean()
+
+    logits = torch.full((1, 20, 20, 7), -3.0, requires_grad=True)
+    opt = torch.optim.SGD([logits], lr=50.0)
+    for _ in range(30):
+        pred = torch.cat([torch.sigmoid(logits[..., :1]), logits[..., 1:]], dim=-1)
+        opt.zero_grad()
+        plain_mean(pred, target).backward()
+        opt.step()
+    assert int((torch.sigmoid(logits[0, ..., 0]) > 0.5).sum()) == 0  # it finds neither

@@ -112,8 +112,9 @@ def test_step_matches_full_clip_forward(model):
     with torch.no_grad():
         full = model(c["rgb"], c["lidar"], c["speed"], [TEXT])
     outs = _steps(model, c, TEXT, range(4))
-    for k, (wp, p_done, p_brake) in enumerate(outs):
-        assert p_brake is None  # no brake flag in the preset
+    for k, o in enumerate(outs):
+        wp, p_done, p_brake = o.waypoints, o.p_done, o.p_brake
+        assert p_brake is None and o.perception is None  # no brake flag, no safety heads in the preset
         assert wp.shape == (5, 2) and wp.dtype == np.float32
         np.testing.assert_allclose(wp, full["waypoints"][0, k].numpy(), atol=1e-4)
         assert p_done == pytest.approx(float(torch.softmax(full["completion_logits"][0, k], -1)[1]), abs=1e-5)

@@ -192,3 +192,47 @@ def test_the_command_line_takes_switches_as_switches(tmp_path, capsys):
     assert "brake_only: needs brake_weight" in capsys.readouterr().err
     assert main([*base, "--steps", "0"]) == 1  # without it: False (the old type=bool made any value True)
     assert "brake_only" not in capsys.readouterr().err
+
+
+def test_the_safety_heads_are_fitted_alone_and_the_agent_caps_its_speed_with_them(data, encoder_run, tmp_path):
+    from bevdriver.agent import BEVDriverAgent
+    from bevdriver.train_safety import SafetyTrainConfig, main as safety_main, train_safety
+    from langauto.agents.base import Observation
+    from langauto.dataset import CAMERAS, frame_dir, read_frame
+
+    base = train(TrainConfig(stage="pipeline", steps=2, save_every=100, max_speed_mps=4.0, **SMALL), data,
+                 tmp_path / "base", init=str(encoder_run[1]), progress=False)
+    cfg = SafetyTrainConfig(steps=3, batch_size=4, val_episodes=0, lidar_points=1024, log_every=1, threads=1)
+    ckpt = train_safety(cfg, data, base, tmp_path / "safety", progress=False)
+    before, (model, meta) = load_checkpoint(base)[0].state_dict(), load_checkpoint(ckpt)
+    after = model.state_dict()
+    assert all(torch.equal(v, after[k]) for k, v in before.items())  # every driving weight, as it was
+    assert model.safety_head is not None and meta["safety"]["objects"] and meta["pid"]["max_speed_mps"] == 4.0
+    assert len((tmp_path / "safety" / "train_log.jsonl").read_text().splitlines()) == 3
+    assert BEVDriverAgent(str(ckpt), safety=False).safety is None
+    # a rule that stops for any light outside any junction: the cap reaches the controller
+    meta["safety"].update(light_p=0.0, junction_p=1.0)
+    (ckpt / "config.json").write_text(json.dumps(meta))
+    agent = BEVDriverAgent(str(ckpt))
+    assert agent.safety is not None and agent.safety.light_p == 0.0
+    agent.reset(None)
+    ep = next(p for p in data.iterdir() if p.is_dir())
+    frame = read_frame(frame_dir(ep, 0))
+    obs = Observation(0, 0.0, 2.0, "Follow this road.", cameras=dict(zip(CAMERAS, frame.rgb)), lidar=frame.lidar)
+    control = agent.act(obs)
+    assert agent.last_limit == (0.0, "light") and control.brake == 1.0 and control.throttle == 0.0
+    # the held-out figures, on frames the heads saw (the fixture has one episode)
+    from bevdriver.train_safety import _gather, figures, labels_of
+    from bevdriver.train import cache_features
+
+    feats = cache_features(model, data, tmp_path / "safety" / "features", 1024, progress=False)
+    fig = figures(model.safety_head, _gather(feats, labels_of(data, feats), sorted(feats)), agent.safety)
+    assert fig["frames"] > 50 and 0.0 <= fig["light_accuracy"] <= 1.0 and 0.0 <= fig["junction_accuracy"] <= 1.0
+    # stage 2 from it keeps the heads and their rule (the encoder stays frozen)
+    again = train(TrainConfig(stage="pipeline", steps=1, save_every=100, **SMALL), data, tmp_path / "again",
+                  init=str(ckpt), progress=False)
+    assert load_checkpoint(again)[0].safety_head is not None and "safety" in json.loads(
+        (again / "config.json").read_text())
+    with pytest.raises(ValueError, match="val_episodes"):
+        train_safety(dataclasses.replace(cfg, val_episodes=1), data, base, tmp_path / "bad", progress=False)
+    assert safety_main(["--data", str(data), "--init", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")]) == 1

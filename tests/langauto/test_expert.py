@@ -4,6 +4,7 @@ along y = 0 with a junction from 40 m to 55 m."""
 import math
 
 import numpy as np
+import pytest
 
 from langauto.agents import Observation, RouteInfo, RoutePlan
 from langauto.agents.expert import ExpertAgent
@@ -106,3 +107,53 @@ def test_a_walker_already_inside_its_footprint_does_not_hold_it_forever():
     assert act(fresh(46.0), ego_at(46.0, 0.0), stuck).brake == 0.0  # it drives off: standing deadlocks both
     ahead = Actor("p1", "pedestrian", 50.0, 0.3, math.pi / 2, 0.0, 0.5, 0.5)  # in front of the bumper
     assert act(fresh(46.0), ego_at(46.0, 0.0), ahead).brake > 0.3
+
+
+def _turn_plan(radius_m: float, step_deg: float) -> RoutePlan:
+    """East 30 m, a left quarter circle of ``radius_m`` drawn as chords of ``step_deg``, north 30 m; points
+    1 m apart."""
+    a = np.radians(np.arange(-90.0, 0.0 + 1e-9, step_deg))
+    arc = np.stack([30.0 + radius_m * np.cos(a), radius_m + radius_m * np.sin(a)], axis=1)
+    xy = np.concatenate([np.stack([np.arange(0.0, 30.0), np.zeros(30)], axis=1), arc,
+                         np.stack([np.full(30, 30.0 + radius_m), radius_m + np.arange(1.0, 31.0)], axis=1)])
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    s1 = np.arange(0.0, s[-1], 1.0)  # points 1 m apart along the chords, as the route planner gives them
+    xy1 = np.stack([np.interp(s1, s, xy[:, 0]), np.interp(s1, s, xy[:, 1])], axis=1)
+    return RoutePlan("r", float(s1[-1]), xy1, s1, 0.0, float(s1[-1]) - 1.0, ())
+
+
+def test_curve_speed_follows_the_bend_not_the_kinks_of_its_chords():
+    """A junction's centreline is a few chords: a 10 m radius drawn in 30-degree kinks is taken at the
+    radius's speed (sqrt(2.2 * 10) = 4.7 m/s; the kinks alone read as a 1.0 m radius, 1.5 m/s)."""
+    for radius, step, want in ((10.0, 30.0, math.sqrt(22.0)), (10.0, 3.0, math.sqrt(22.0)), (4.0, 3.0, math.sqrt(8.8))):
+        agent = ExpertAgent()
+        agent.reset(RouteInfo("Town01", "ClearNoon", "", _turn_plan(radius, step)))
+        got = agent._curve_limit(20.0)
+        assert abs(got - want) / want < 0.2, (radius, step, got, want)
+
+
+def test_in_a_bend_it_aims_into_the_bend():
+    """The car runs wide of pure pursuit's arc in bends: the aim point moves toward the inside."""
+    import langauto.agents.expert as ex
+
+    plan = _turn_plan(10.0, 3.0)  # a left bend from 30 m on
+    steers = []
+    for gain in (0.0, ex.LEAD_GAIN):
+        old, ex.LEAD_GAIN = ex.LEAD_GAIN, gain
+        try:
+            agent = ExpertAgent()
+            agent.reset(RouteInfo("Town01", "ClearNoon", "", plan))
+            agent.progress.s_m = 29.0
+            steers.append(act(agent, EgoState(29.0, 0.0, 0.0, 4.0, 0.0, 0.0, 4.9, 2.1, "a_b", 0, 29.0, True)).steer)
+        finally:
+            ex.LEAD_GAIN = old
+    assert agent._signed_curvature(35.0) == pytest.approx(0.1, rel=0.1)  # + left, 1 / 10 m
+    assert steers[1] < steers[0] < 0.0  # CARLA's sign: left is negative, and more of it
+
+
+def test_a_car_on_the_road_above_or_below_does_not_stop_it():
+    ego = EgoState(10.0, 0.0, 0.0, 6.0, 0.0, 0.0, 4.9, 2.1, "tun_s_tun_n", 0, 10.0, True, -6.0)  # in a tunnel
+    above = Actor("bg1.0", "vehicle", 18.0, 0.0, math.pi / 2, 0.0, 4.5, 1.8, 0.0)  # standing on the avenue
+    same = Actor("bg1.0", "vehicle", 18.0, 0.0, math.pi / 2, 0.0, 4.5, 1.8, -6.0)
+    assert act(fresh(10.0), ego, above).brake == 0.0
+    assert act(fresh(10.0), ego, same).brake > 0.3

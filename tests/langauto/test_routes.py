@@ -29,6 +29,22 @@ def test_committed_files_are_what_the_generator_makes():
     assert [r.as_dict() for r in fresh] == [r.as_dict() for r in committed]
 
 
+def test_no_route_turns_around():
+    """LangAuto's routes have no U-turn: a dead end's turnaround ('t' connection) is refused by the generator.
+
+    Town06 and Town07 long routes took dead-end U-turns before the rule (lot375_s, farm_gate0102, farm_r00);
+    their regenerated routes are the committed ones.
+    """
+    for tier in TIERS:
+        for r in load_routes(default_route_file(tier)):
+            steps = plan_route(build_town(r.town).net, r.edges).steps
+            assert not [st.node_id for st in steps if st.kind == "junction" and st.direction == "t"], r.id
+    for town in ("Town06", "Town07"):
+        fresh = generate(town, "long", DEFAULT_COUNTS["long"], 0)
+        committed = [r for r in load_routes(default_route_file("long")) if r.town == town]
+        assert [r.as_dict() for r in fresh] == [r.as_dict() for r in committed]
+
+
 def test_same_seed_same_routes_other_seed_other_routes():
     a, b, c = generate("Town03", "short", 2, 4), generate("Town03", "short", 2, 4), generate("Town03", "short", 2, 5)
     assert [r.edges for r in a] == [r.edges for r in b] and [r.edges for r in a] != [r.edges for r in c]

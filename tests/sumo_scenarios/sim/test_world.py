@@ -266,3 +266,92 @@ def test_the_ego_leaving_sumo_is_a_clear_world_error():
         libsumo.vehicle.remove("ego")  # as an arrival would
         with pytest.raises(WorldError, match="could not place the ego"):
             world.step(Control(throttle=0.3))
+
+
+def test_an_ego_cutting_a_junction_turn_keeps_its_sumo_route():
+    """Town05's g11 left turn: SUMO's internal lane is a chord of the turn, and the ego (its front
+    bumper) cuts inside it by more than the mapping tolerance. It must stay on its route's lanes: a free
+    re-mapping put it on the crossing straight lanes with their route (g21_g11, g11_g01), where SUMO's
+    drivers took it for traffic beside them and drove into it."""
+    from langauto.demo import LaneFollower
+
+    quiet = BUSY.format(seed=3).replace('"Town01"', '"Town05"').replace("vehicles = 40", "vehicles = 0") \
+        .replace("count = 30", "count = 0").replace("jaywalkers = 4", "jaywalkers = 0")
+    route = ("g12_g11", "g11_g21")
+    with World(loads_scenario(quiet), route=route) as world:
+        st = world.start()
+        driver = LaneFollower(world.route_path)
+        lanes = set()
+        for _ in range(900):
+            st = world.step(driver.act(st))
+            assert set(st.route_edges) <= set(route), (st.time_s, st.ego.edge_id, st.route_edges)
+            lanes.add(st.ego.edge_id)
+            if st.ego.edge_id == "g11_g21" and st.ego.lane_pos_m > 20.0:
+                break
+        assert st.ego.edge_id == "g11_g21" and any(e.startswith(":g11_") for e in lanes)
+
+
+def test_traffic_is_inserted_around_the_ego_not_onto_it():
+    """The benchmark's Town10_long_03 rep 0: inserted before the ego stood at its start, a car departed at
+    speed just behind that spot and ran into the standing ego 1.2 s in. Standing still for 3 s, it is
+    touched by nobody."""
+    from langauto.routes import default_route_file, load_routes
+    from langauto.runner import RunConfig, scenario_for
+
+    route = next(r for r in load_routes(default_route_file("long")) if r.id == "Town10_long_03")
+    with World(scenario_for(route, 0, RunConfig()), route=route.edges, start_s_m=route.start_s_m) as world:
+        st = world.start()
+        hits = []
+        for _ in range(30):
+            st = world.step(Control(brake=1.0))
+            hits += [c.other_id for c in st.collisions]
+        assert not hits and len(st.actors) > 5
+
+
+def test_a_contact_sumo_reports_counts_only_where_our_boxes_meet():
+    """SUMO's ego box bends along its (chord) lane: its reports are checked against our boxes."""
+    from sumo_scenarios.geometry import box_points
+    from sumo_scenarios.sim.state import Actor
+    from sumo_scenarios.sim.world import boxes_bear_out
+
+    ego = box_points(0.0, 0.0, 0.0, 4.9, 2.1)
+    beside = Actor("bg1.0", "vehicle", 0.0, 3.2, 0.0, 7.0, 4.5, 1.8)  # the next lane: 1.25 m between boxes
+    touching = Actor("bg2.0", "vehicle", 4.0, 0.5, 0.3, 2.0, 4.5, 1.8)
+    near = Actor("bg3.0", "vehicle", 0.0, 2.5, 0.0, 7.0, 4.5, 1.8)  # 0.55 m apart: a report inside a step
+    assert not boxes_bear_out(ego, beside)
+    assert boxes_bear_out(ego, touching) and boxes_bear_out(ego, near)
+
+
+UNDERPASS = '''
+town = "Town03"
+seed = 4
+duration_s = 40
+[ego]
+route = ["g11_tun_s", "tun_s_tun_n", "tun_n_g13"]
+[traffic]
+vehicles = 0
+[pedestrians]
+count = 0
+[[events]]
+kind = "blocked_lane"
+edge = "ra_w_g02"
+pos_m = {pos}
+'''
+
+
+def test_a_car_on_the_avenue_above_the_tunnel_is_no_contact():
+    """Town03's tunnel dives 6 m under the avenue: a car broken down right above it (its front bumper 2.3 m past the crossing) is not hit (boxes
+    overlap in plan view; our contact test keeps to actors within 3 m of the ego's height)."""
+    with World(loads_scenario(UNDERPASS.format(pos=70.4))) as world:
+        st = world.start()
+        under, hits = False, []
+        for _ in range(600):
+            st = world.step(Control(throttle=0.4))  # straight north through the tunnel
+            hits += [c.other_id for c in st.collisions]
+            blocker = next((a for a in st.actors if a.id == "blocker0"), None)
+            if blocker is not None and math.hypot(blocker.x_m - st.ego.x_m, blocker.y_m - st.ego.y_m) < 2.0:
+                under = True
+                assert blocker.z_m - st.ego.z_m > 3.0
+            if st.ego.edge_id == "tun_n_g13":
+                break
+        assert under and hits == [] and st.ego.edge_id == "tun_n_g13"
