@@ -210,3 +210,9 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(ckpt)
     return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())
