@@ -40,6 +40,8 @@ class BEVDriverAgent:
         self.lidar_points = int(meta.get("lidar_points", 4096))
         self.controller = WaypointController(PIDConfig.from_dict(meta.get("pid", {})))
         # the safety layer (not the paper's): a checkpoint with the safety heads and their rule, unless switched off
+        if not isinstance(safety, bool):
+            raise ValueError(f"safety: expected true or false, got {safety!r}")
         self.safety = SafetyConfig.from_dict(meta["safety"]) if (
             safety and "safety" in meta and self.model.safety_head is not None) else None
         self.last_limit: tuple[float, str] | None = None  # (speed cap m/s, why) of the last step, with the layer

@@ -18,7 +18,6 @@ Frames: ego frame, x forward, y left, metres, origin the ego's box centre (the w
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -29,7 +28,7 @@ import torch.nn.functional as F
 
 from bevdriver.config import LIGHT_CLASSES, EncoderConfig
 from bevdriver.pretrain_heads import DET_CHANNELS, DET_GRID, detection_grid, detection_loss
-from sumo_scenarios.configs import from_known
+from sumo_scenarios.configs import check_numbers, from_known
 from sumo_scenarios.sensors.labels import AHEAD_M, SIDE_M  # the detection grid's extent ahead and to each side
 STOP_CLASSES = (LIGHT_CLASSES.index("red"), LIGHT_CLASSES.index("yellow"))
 
@@ -80,15 +79,7 @@ class SafetyConfig:
                 isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0 for t in h):
             raise ValueError(f"horizon_s: expected a non-empty list of finite times >= 0 (s), got {h!r}")
         object.__setattr__(self, "horizon_s", tuple(float(t) for t in h))
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if f.name == "horizon_s":
-                continue
-            elif f.type == "bool":
-                if not isinstance(v, bool):
-                    raise ValueError(f"{f.name}: expected true or false, got {v!r}")
-            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"{f.name}: expected a finite number >= 0, got {v!r}")
+        check_numbers(self, skip=("horizon_s",))
         for name in ("occupied_p", "light_p", "junction_p"):
             if getattr(self, name) > 1:
                 raise ValueError(f"{name}: expected a probability in [0, 1], got {getattr(self, name)!r}")

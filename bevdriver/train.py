@@ -31,7 +31,7 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from sumo_scenarios.configs import from_known
+from sumo_scenarios.configs import add_flags, flag_values, from_known
 
 STAGES = ("encoder", "pipeline", "end_to_end")
 BRAKE_MOVING_MPS = 0.5  # the brake flag learns (and acts) at or above this speed: the decision to stop, not the wait
@@ -507,18 +507,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", required=True, help="a dataset folder written by langauto collect")
     p.add_argument("--out", required=True, help="the run folder (resumes what is there)")
     p.add_argument("--init", help="a checkpoint folder to start from (stages 2 and 3: stage 1's checkpoint)")
-    defaults = TrainConfig()
-    for f in dataclasses.fields(TrainConfig):
-        if f.name == "stage":
-            continue
-        default = getattr(defaults, f.name)
-        if isinstance(default, bool):  # a switch: --brake-only (bool("False") would be True)
-            p.add_argument(f"--{f.name.replace('_', '-')}", action="store_true", default=default)
-        else:
-            p.add_argument(f"--{f.name.replace('_', '-')}", type=type(default), default=default)
+    add_flags(p, TrainConfig, skip=("stage",))  # bool fields are switches: --brake-only
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
-    values = {f.name: getattr(a, f.name) for f in dataclasses.fields(TrainConfig) if f.name != "stage"}
+    values = flag_values(a, TrainConfig, skip=("stage",))
     try:
         cfg = TrainConfig(stage=a.stage, **values)
         ckpt = train(cfg, Path(a.data), Path(a.out), a.init, progress=not a.quiet)

@@ -29,7 +29,7 @@ from bevdriver.data import _episodes, light_label
 from bevdriver.safety import STOP_CLASSES, SafetyConfig, safety_loss
 from langauto import dataset as D
 from langauto.control import PIDConfig
-from sumo_scenarios.configs import from_known
+from sumo_scenarios.configs import add_flags, check_numbers, flag_values, from_known
 
 
 @dataclass(frozen=True)
@@ -45,16 +45,10 @@ class SafetyTrainConfig:
     threads: int = 2
 
     def __post_init__(self):
-        for name in ("steps", "batch_size", "log_every", "threads"):
-            if type(getattr(self, name)) is not int or getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected an int >= 1, got {getattr(self, name)!r}")
+        check_numbers(self, skip=("val_episodes", "lidar_points", "seed"))
         for name in ("val_episodes", "lidar_points"):
             if type(getattr(self, name)) is not int or getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected an int >= 0, got {getattr(self, name)!r}")
-        for name in ("lr", "weight_decay"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
 
     @classmethod
     def from_dict(cls, d: dict) -> "SafetyTrainConfig":
@@ -125,6 +119,8 @@ def train_safety(cfg: SafetyTrainConfig, data: Path, init: Path, out: Path, rule
     from bevdriver.train import _bar, cache_features, plot_log
 
     episodes = len(_episodes(Path(data)))
+    if episodes == 0:
+        raise ValueError(f"{data}: no episodes (expected a dataset folder written by langauto collect)")
     if cfg.val_episodes >= episodes:
         raise ValueError(f"val_episodes: {cfg.val_episodes} of the {episodes} episodes in {data} leaves none to train on")
     torch.set_num_threads(cfg.threads)
@@ -191,17 +187,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--init", required=True, help="the trained checkpoint whose encoder the heads read")
     p.add_argument("--out", required=True, help="the run folder")
     p.add_argument("--cache", help="where the encoder's tokens are cached (default OUT/features)")
-    defaults = SafetyTrainConfig()
-    for f in dataclasses.fields(SafetyTrainConfig):
-        p.add_argument(f"--{f.name.replace('_', '-')}", type=type(getattr(defaults, f.name)),
-                       default=getattr(defaults, f.name))
+    add_flags(p, SafetyTrainConfig)
     p.add_argument("--no-objects", action="store_true", help="the rule ignores the detection grid (an encoder "
                    "whose tokens carry no object positions: see the held-out figures)")
     p.add_argument("--no-lights", action="store_true", help="the rule does not stop for predicted lights")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     try:
-        cfg = SafetyTrainConfig(**{f.name: getattr(a, f.name) for f in dataclasses.fields(SafetyTrainConfig)})
+        cfg = SafetyTrainConfig(**flag_values(a, SafetyTrainConfig))
         rule = SafetyConfig(objects=not a.no_objects, lights=not a.no_lights)
         ckpt = train_safety(cfg, Path(a.data), Path(a.init), Path(a.out), rule, progress=not a.quiet,
                             cache=Path(a.cache) if a.cache else None)

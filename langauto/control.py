@@ -9,14 +9,13 @@ Steering follows CARLA's sign (+ right); speeds in m/s; world frame for paths.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
-from sumo_scenarios.configs import from_known
+from sumo_scenarios.configs import check_numbers, from_known
 from sumo_scenarios.ego import Control, EgoParams
 
 
@@ -87,13 +86,7 @@ class PIDConfig:
     brake_flag_min_speed_mps: float = 0.5  # ... at or above this speed only: it decides to stop, the waypoints hold it
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if f.type == "int":
-                if type(v) is not int or v < 1:
-                    raise ValueError(f"{f.name}: expected an int >= 1, got {v!r}")
-            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"{f.name}: expected a finite float >= 0, got {v!r}")
+        check_numbers(self)
         if self.brake_flag_p > 1:
             raise ValueError(f"brake_flag_p: expected a probability in [0, 1], got {self.brake_flag_p!r}")
         if self.waypoint_dt_s <= 0:

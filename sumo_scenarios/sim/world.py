@@ -329,12 +329,12 @@ class World:
         else:
             self._ego_junction = None
         contacts: dict[str, tuple] = {}  # other id -> (kind, source, x, y) of the contact's other party
-        by_id = {a.id: a for a in actors}
-        for c in libsumo.simulation.getCollisions():
-            if EGO_ID in (c.collider, c.victim):
-                other = c.victim if c.collider == EGO_ID else c.collider
-                if other not in by_id or boxes_bear_out(corners, by_id[other]):
-                    contacts[other] = ("", "sumo", None)
+        reported = [c.victim if c.collider == EGO_ID else c.collider for c in libsumo.simulation.getCollisions()
+                    if EGO_ID in (c.collider, c.victim)]
+        by_id = {a.id: a for a in actors} if reported else {}
+        for other in reported:
+            if other not in by_id or boxes_bear_out(corners, by_id[other]):
+                contacts[other] = ("", "sumo", None)
         ego_box = None
         for a in actors:
             if a.id in contacts or math.hypot(a.x_m - m.x_m, a.y_m - m.y_m) > 8.0:

@@ -153,24 +153,21 @@ def test_the_detection_loss_is_balanced_so_nothing_anywhere_is_no_minimum():
     nothing = torch.zeros(1, 20, 20, 7)
     assert float(detection_loss(nothing, target)) == pytest.approx(0.5)
     assert float(detection_loss(target.clone(), target)) == pytest.approx(0.0)
-    logits = torch.full((1, 20, 20, 7), -3.0, requires_grad=True)
-    opt = torch.optim.SGD([logits], lr=50.0)
-    for _ in range(30):
-        pred = torch.cat([torch.sigmoid(logits[..., :1]), logits[..., 1:]], dim=-1)
-        opt.zero_grad()
-        detection_loss(pred, target).backward()
-        opt.step()
-    occ = torch.sigmoid(logits[0, ..., 0]) > 0.5
+
+    def fitted(loss_fn) -> torch.Tensor:  # (20, 20) occupied cells after 30 SGD steps on a free grid
+        logits = torch.full((1, 20, 20, 7), -3.0, requires_grad=True)
+        opt = torch.optim.SGD([logits], lr=50.0)
+        for _ in range(30):
+            pred = torch.cat([torch.sigmoid(logits[..., :1]), logits[..., 1:]], dim=-1)
+            opt.zero_grad()
+            loss_fn(pred, target).backward()
+            opt.step()
+        return torch.sigmoid(logits[0, ..., 0].detach()) > 0.5
+
+    occ = fitted(detection_loss)
     assert occ[5, 10] and occ[12, 3] and int(occ.sum()) == 2
 
     def plain_mean(pred, target):  # the loss before 2026-12-16: one mean over all 400 cells
         return (pred[..., 0] - target[..., 0]).abs().mean()
 
-    logits = torch.full((1, 20, 20, 7), -3.0, requires_grad=True)
-    opt = torch.optim.SGD([logits], lr=50.0)
-    for _ in range(30):
-        pred = torch.cat([torch.sigmoid(logits[..., :1]), logits[..., 1:]], dim=-1)
-        opt.zero_grad()
-        plain_mean(pred, target).backward()
-        opt.step()
-    assert int((torch.sigmoid(logits[0, ..., 0]) > 0.5).sum()) == 0  # it finds neither
+    assert int(fitted(plain_mean).sum()) == 0  # it finds neither
