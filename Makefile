@@ -35,6 +35,9 @@ WAYPOINT_PRIOR ?= none
 TUNE_STEPS ?= 0
 MAX_SPEED ?= 0
 BRAKE_WEIGHT ?= 0
+SAFETY ?= 0
+OCCUPIED_P ?= 0.07
+LAST_STAGE = $(if $(filter 0,$(TUNE_STEPS)),pipeline,tune)
 train-tiny: install
 	test -f $(TINY_DATA)/llm/pretrain.json || $(BIN)/bevdriver build-llm $(TINY_DATA)/llm --steps 300
 	$(BIN)/langauto collect --split train --towns $(TINY_TOWNS) --count 1 --workers 2 --quiet --out $(TINY_DATA)/train
@@ -47,9 +50,11 @@ train-tiny: install
 		--out $(TINY_DATA)/tune --steps $(TUNE_STEPS) --batch-size 8 --history 16 --threads 2 --workers 0 \
 		--lateral-loss l2 --longitudinal-loss l2 --waypoint-prior $(WAYPOINT_PRIOR) --warmup-steps 50 --max-speed-mps $(MAX_SPEED) \
 		--brake-weight $(BRAKE_WEIGHT) --quiet
+	test $(SAFETY) -eq 0 || $(BIN)/bevdriver train-safety --data $(TINY_DATA)/train --init $(TINY_DATA)/$(LAST_STAGE)/checkpoint \
+		--out $(TINY_DATA)/safety --cache $(TINY_DATA)/pipeline/features --threads 2 --no-lights --occupied-p $(OCCUPIED_P) --quiet
 	$(BIN)/python -m bevdriver.publish $(TINY_DATA) bevdriver/checkpoints/tiny \
-		"make train-tiny TINY_TOWNS='$(TINY_TOWNS)' TINY_DATA=$(TINY_DATA) ENC_STEPS=$(ENC_STEPS) PIPE_STEPS=$(PIPE_STEPS) ROAD_WEIGHT=$(ROAD_WEIGHT) LATERAL_LOSS=$(LATERAL_LOSS) WAYPOINT_PRIOR=$(WAYPOINT_PRIOR) TUNE_STEPS=$(TUNE_STEPS) MAX_SPEED=$(MAX_SPEED) BRAKE_WEIGHT=$(BRAKE_WEIGHT)" \
-		$(if $(filter 0,$(TUNE_STEPS)),pipeline,tune)
+		"make train-tiny TINY_TOWNS='$(TINY_TOWNS)' TINY_DATA=$(TINY_DATA) ENC_STEPS=$(ENC_STEPS) PIPE_STEPS=$(PIPE_STEPS) ROAD_WEIGHT=$(ROAD_WEIGHT) LATERAL_LOSS=$(LATERAL_LOSS) WAYPOINT_PRIOR=$(WAYPOINT_PRIOR) TUNE_STEPS=$(TUNE_STEPS) MAX_SPEED=$(MAX_SPEED) BRAKE_WEIGHT=$(BRAKE_WEIGHT) SAFETY=$(SAFETY) OCCUPIED_P=$(OCCUPIED_P)" \
+		$(if $(filter 0,$(SAFETY)),$(LAST_STAGE),safety)
 
 clean:
 	rm -rf $(VENV) *.egg-info

@@ -7,8 +7,8 @@ Each step: the cameras and LiDAR of the Observation go through the dataset contr
 two PID controllers (``langauto.control.WaypointController``) turn the waypoints into a control
 (a checkpoint trained with the optional brake flag also brakes where P(brake now) > the
 controller's ``brake_flag_p``; one with the optional safety heads caps the desired speed by
-``bevdriver.safety.speed_limit``: objects in the waypoints' corridor, a red light; ``safety=False``
-switches that off).
+``bevdriver.safety.speed_limit``: objects in the waypoints' corridor, a red light, waypoints
+leading off the road; ``safety=False`` switches that off).
 Nothing else reaches it: no route, no labels, no world state.
 """
 
@@ -42,7 +42,8 @@ class BEVDriverAgent:
         # the safety layer (not the paper's): a checkpoint with the safety heads and their rule, unless switched off
         if not isinstance(safety, bool):
             raise ValueError(f"safety: expected true or false, got {safety!r}")
-        self.safety = SafetyConfig.from_dict(meta["safety"]) if (
+        # a rule written before the road head existed has no "road" key: its head was never trained, so off
+        self.safety = SafetyConfig.from_dict({"road": False, **meta["safety"]}) if (
             safety and "safety" in meta and self.model.safety_head is not None) else None
         self.last_limit: tuple[float, str] | None = None  # (speed cap m/s, why) of the last step, with the layer
         self.blank_instruction = bool(blank_instruction)  # the language ablation: the model reads ""
@@ -69,6 +70,7 @@ class BEVDriverAgent:
             from bevdriver.safety import speed_limit
 
             seen = out.perception
-            self.last_limit = speed_limit(seen.detection, seen.p_light, seen.p_junction, out.waypoints, self.safety)
+            self.last_limit = speed_limit(seen.detection, seen.p_light, seen.p_junction, out.waypoints, self.safety,
+                                          seen.offroad)
             limit = self.last_limit[0]
         return self.controller.step(out.waypoints, obs.speed_mps, out.p_brake, limit)

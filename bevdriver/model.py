@@ -31,7 +31,7 @@ from bevdriver.encoder import BEVEncoder
 from bevdriver.heads import FlagHead, WaypointGRU
 from bevdriver.llm import decoder_of, load_llm
 from bevdriver.qformer import BEVQFormer
-from bevdriver.safety import SafetyHeads
+from bevdriver.safety import SafetyHeads, p_offroad
 
 
 class BEVDriver(nn.Module):
@@ -258,7 +258,8 @@ class BEVDriver(nn.Module):
             s = self.safety_head(bev)
             seen = Perception(s["detection"][0].cpu().numpy(),  # (20, 20, 7)
                               torch.softmax(s["light_logits"][0], -1).cpu().numpy(),  # (4,)
-                              float(torch.sigmoid(s["junction_logit"][0])))
+                              float(torch.sigmoid(s["junction_logit"][0])),
+                              p_offroad(s["road_logits"])[0].cpu().numpy())  # (20, 20)
         t_enc = time.perf_counter()
         if instruction != self._instruction:
             self._new_instruction(instruction)
@@ -298,6 +299,7 @@ class Perception(NamedTuple):
     detection: np.ndarray  # (20, 20, 7) float32 grid, occupancy in [0, 1] (labels.py layout)
     p_light: np.ndarray  # (4,) over LIGHT_CLASSES
     p_junction: float  # P(the ego is inside a junction)
+    offroad: np.ndarray  # (20, 20) float32 P(the cell is sidewalk or other: not to be driven on)
 
 
 class StepOutput(NamedTuple):

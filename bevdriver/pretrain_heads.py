@@ -68,13 +68,12 @@ class PretrainHeads(nn.Module):
         """tokens (B, G*G + 2, d) and ``aux`` from ``BEVEncoder(..., return_aux=True)`` ->
         detection (B, 20, 20, 7), light_logits (B, 4), seg_logits (B, 23, h/8, w/8), embedding (B, e),
         road_logits (B, 4, 20, 20)."""
-        b, g, s = tokens.shape[0], self.enc.bev_grid, self.block
+        g = self.enc.bev_grid
         det = detection_grid(self.detection(tokens[:, :g * g]), g)  # (B, 20, 20, 7)
         s8 = aux["front_s8"]  # (B, C8, h8, w8)
         ctx = F.interpolate(aux["front_tokens"], size=s8.shape[-2:], mode="bilinear", align_corners=False)
         seg = self.segmentation(torch.cat([s8, ctx], dim=1))  # (B, 23, h8, w8)
-        road = self.road(tokens[:, :g * g]).view(b, g, g, s, s, len(ROAD_CLASSES))  # (B, G, G, s, s, 4)
-        road = road.permute(0, 5, 1, 3, 2, 4).reshape(b, len(ROAD_CLASSES), DET_GRID, DET_GRID)  # (B, 4, 20, 20)
+        road = road_grid_logits(self.road(tokens[:, :g * g]), g)  # (B, 4, 20, 20)
         return {"detection": det, "light_logits": self.light(tokens[:, -2]), "seg_logits": seg,
                 "embedding": self.contrast(tokens[:, -1]), "road_logits": road}
 
@@ -87,18 +86,36 @@ def detection_grid(per_token: torch.Tensor, g: int) -> torch.Tensor:
     return torch.cat([torch.sigmoid(det[..., :1]), det[..., 1:]], dim=-1)  # (B, 20, 20, 7)
 
 
-def detection_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def road_grid_logits(per_token: torch.Tensor, g: int) -> torch.Tensor:
+    """(B, G*G, s*s*4) decoded per BEV token -> (B, 4, 20, 20) logits over ``ROAD_CLASSES`` for the
+    detection grid's cells (row 0 farthest ahead); each token decodes its s x s block (s = 20 / G)."""
+    b, s = per_token.shape[0], DET_GRID // g
+    road = per_token.view(b, g, g, s, s, len(ROAD_CLASSES))  # (B, G, G, s, s, 4)
+    return road.permute(0, 5, 1, 3, 2, 4).reshape(b, len(ROAD_CLASSES), DET_GRID, DET_GRID)  # (B, 4, 20, 20)
+
+
+def detection_loss(pred: torch.Tensor, target: torch.Tensor, calibrated: bool = False) -> torch.Tensor:
     """InterFuser's balanced L1 on (B, 20, 20, 7): half the occupancy error averaged over the occupied cells
     plus half its average over the empty ones, and the box/speed channels' error over the occupied cells.
 
     A plain mean over all cells (this code before 2026-12-16) has its minimum at "nothing anywhere":
     0.4 % of the cells hold an object, and an encoder pre-trained on it carried no object positions
-    (held out, a head fitted on its tokens found 0.2 % of the occupied cells)."""
+    (held out, a head fitted on its tokens found 0.2 % of the occupied cells). The balanced L1's
+    minimum, in turn, is "occupied" wherever P(occupied) exceeds the occupied cells' share (0.4 %):
+    right for pre-training (every object is asked for), useless as a detector on uncertain tokens.
+    ``calibrated``: the occupancy by binary cross-entropy over all cells instead, whose minimum is
+    P(occupied) itself (the safety heads, which threshold it)."""
     occ = target[..., 0] > 0.5  # (B, 20, 20)
-    err = (pred[..., 0] - target[..., 0]).abs()  # (B, 20, 20)
-    loss = 0.5 * err[~occ].mean() if (~occ).any() else err.sum() * 0.0
+    if calibrated:
+        p = pred[..., 0].clamp(1e-6, 1 - 1e-6)  # (B, 20, 20) after the sigmoid
+        loss = F.binary_cross_entropy(p, occ.float())
+    else:
+        err = (pred[..., 0] - target[..., 0]).abs()  # (B, 20, 20)
+        loss = 0.5 * err[~occ].mean() if (~occ).any() else err.sum() * 0.0
+        if occ.any():
+            loss = loss + 0.5 * err[occ].mean()
     if occ.any():
-        loss = loss + 0.5 * err[occ].mean() + (pred[..., 1:] - target[..., 1:]).abs()[occ].mean()
+        loss = loss + (pred[..., 1:] - target[..., 1:]).abs()[occ].mean()
     return loss
 
 

@@ -1,9 +1,11 @@
 """Put a trained recipe's checkpoint where the agent finds it, with what made it.
 
 ``python -m bevdriver.publish RUNS_DIR DEST "COMMAND" [STAGE]``: copies ``RUNS_DIR/STAGE/checkpoint``
-(STAGE: ``pipeline``, the default, or ``tune`` when the recipe fine-tuned the pipeline) to DEST and beside it the training logs of every stage (the LLM's
-pre-training, the encoder, the pipeline, the fine-tuning), their loss curves and ``command.txt``
-(the exact command); refuses if DEST would pass 30 MB (the limit for a committed checkpoint).
+(STAGE: ``pipeline``, the default, ``tune`` when the recipe fine-tuned the pipeline, or ``safety``
+when it fitted the safety heads on one of those) to DEST and beside it the training logs of every
+stage (the LLM's pre-training, the encoder, the pipeline, the fine-tuning, the safety heads), their
+loss curves and ``command.txt`` (the exact command); refuses if DEST would pass 30 MB (the limit for
+a committed checkpoint).
 """
 
 from __future__ import annotations
@@ -15,17 +17,29 @@ from pathlib import Path
 LIMIT_BYTES = 30 << 20
 
 
+STAGES = ("pipeline", "tune", "safety")
+
+
+def _on_tune(runs: Path) -> bool:
+    """Whether the safety heads were fitted on the fine-tuned checkpoint (their run.json's ``init``)."""
+    import json
+
+    run = runs / "safety" / "run.json"
+    return run.exists() and Path(json.loads(run.read_text()).get("init", "")).parent.name == "tune"
+
+
 def publish(runs: Path, dest: Path, command: str, stage: str = "pipeline") -> Path:
     runs, dest = Path(runs), Path(dest)
-    if stage not in ("pipeline", "tune"):
-        raise ValueError(f"stage: expected pipeline or tune, got {stage!r}")
+    if stage not in STAGES:
+        raise ValueError(f"stage: expected one of {', '.join(STAGES)}, got {stage!r}")
     src = runs / stage / "checkpoint"
     if not (src / "weights.pt").exists():
         raise FileNotFoundError(f"{src}: no trained checkpoint")
     if dest.exists():
         shutil.rmtree(dest)
     shutil.copytree(src, dest)
-    stages = ["llm", "encoder", "pipeline"] + (["tune"] if stage == "tune" else [])
+    stages = ["llm", "encoder", "pipeline"] + (["tune"] if stage == "tune" or (stage == "safety" and _on_tune(runs))
+                                               else []) + (["safety"] if stage == "safety" else [])
     for name in stages:
         for f, out in (("pretrain_log.jsonl", f"{name}_train_log.jsonl"), ("train_log.jsonl", f"{name}_train_log.jsonl"),
                        ("loss.png", f"{name}_loss.png"), ("run.json", f"{name}_run.json")):
@@ -46,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("runs", type=Path, help="the recipe's folder (llm/, encoder/, pipeline/, tune/)")
     p.add_argument("dest", type=Path, help="where the checkpoint goes (replaced)")
     p.add_argument("command", help="the exact command that made it, for command.txt")
-    p.add_argument("stage", nargs="?", default="pipeline", choices=("pipeline", "tune"))
+    p.add_argument("stage", nargs="?", default="pipeline", choices=STAGES)
     a = p.parse_args(argv)
     try:
         publish(a.runs, a.dest, a.command, a.stage)

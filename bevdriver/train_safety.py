@@ -2,10 +2,11 @@
 
 ``bevdriver train-safety --data D/train --init CKPT --out OUT``: every frame's encoder tokens are
 cached once (``train.cache_features``, the same cache as stage 2), each frame's labels read from the
-recording (detection grid, light state, in a junction), and the heads fitted alone: every other
+recording (detection grid, light state, in a junction, the road layout: ``road_grid`` of the birdview), and the heads fitted alone: every other
 weight stays as ``--init`` had it (tested). The last ``val_episodes`` episodes (by name) are held out
 and give the figures in ``OUT/run.json``: occupancy precision / recall per cell at the rule's
-threshold, light accuracy, P(red or yellow) precision / recall, junction accuracy.
+threshold, light accuracy, P(red or yellow) precision / recall, junction accuracy, road-layout
+accuracy and off-road precision / recall per cell.
 
 Writes ``OUT/checkpoint`` (``--init`` plus the heads, its controller settings, and the rule's
 ``SafetyConfig`` under ``"safety"``), ``OUT/train_log.jsonl``, ``OUT/loss.png``, ``OUT/run.json``.
@@ -25,8 +26,9 @@ import numpy as np
 import torch
 
 from bevdriver.checkpoint import load_checkpoint, save_checkpoint
-from bevdriver.data import _episodes, light_label
-from bevdriver.safety import STOP_CLASSES, SafetyConfig, safety_loss
+from bevdriver.data import _episodes, light_label, road_grid
+from bevdriver.pretrain_heads import DET_GRID
+from bevdriver.safety import OFFROAD_CLASSES, STOP_CLASSES, SafetyConfig, p_offroad, safety_loss
 from langauto import dataset as D
 from langauto.control import PIDConfig
 from sumo_scenarios.configs import add_flags, check_numbers, flag_values, from_known
@@ -56,25 +58,27 @@ class SafetyTrainConfig:
 
 
 def labels_of(data: Path, features: dict) -> dict[str, tuple]:
-    """Per cached episode: (detection (N, 20, 20, 7), light (N,), junction (N,)) in the cache's frame order."""
+    """Per cached episode: (detection (N, 20, 20, 7), light (N,), junction (N,), road (N, 20, 20)) in the
+    cache's frame order."""
     out = {}
     for name, (_feats, index) in features.items():
         steps = sorted(index, key=index.get)
-        det, light, junction = [], [], []
+        det, light, junction, road = [], [], [], []
         for s in steps:
             folder = D.frame_dir(Path(data) / name, s)
             meas = D.read_measurements(folder)
             det.append(D.read_detection(folder))
             light.append(light_label(meas))
             junction.append(bool(meas["is_junction"]))
-        out[name] = (torch.from_numpy(np.stack(det)), torch.tensor(light), torch.tensor(junction))
+            road.append(road_grid(D.read_birdview(folder)))
+        out[name] = (torch.from_numpy(np.stack(det)), torch.tensor(light), torch.tensor(junction), torch.stack(road))
     return out
 
 
 def _gather(features: dict, labels: dict, names: list[str]) -> dict:
     return {"tokens": torch.cat([features[n][0] for n in names]),  # (N, S, d) float16
-            "detection": torch.cat([labels[n][0] for n in names]), "light": torch.cat([labels[n][1] for n in names]),
-            "junction": torch.cat([labels[n][2] for n in names])}
+            **{key: torch.cat([labels[n][i] for n in names])
+               for i, key in enumerate(("detection", "light", "junction", "road"))}}
 
 
 @torch.no_grad()
@@ -82,6 +86,7 @@ def figures(heads, split: dict, rule: SafetyConfig, batch: int = 256) -> dict:
     """Held-out figures of the heads at the rule's thresholds."""
     heads.eval()
     tp = fp = fn = near_tp = near_fp = light_ok = junction_ok = stop_tp = stop_fp = stop_fn = 0
+    road_ok = off_tp = off_fp = off_fn = 0
     n = len(split["light"])
     for i in range(0, n, batch):
         out = heads(split["tokens"][i:i + batch])
@@ -100,6 +105,12 @@ def figures(heads, split: dict, rule: SafetyConfig, batch: int = 256) -> dict:
                                      stop_fn + int((~stop & is_stop).sum()))
         junction_ok += int(((torch.sigmoid(out["junction_logit"]) > rule.junction_p) == split["junction"][i:i + batch]
                             ).sum())
+        road = split["road"][i:i + batch]  # (b, 20, 20) ROAD_CLASSES index
+        road_ok += int((out["road_logits"].argmax(1) == road).sum())
+        # (b, 20, 20) bool each: predicted and labelled off the road
+        off, is_off = p_offroad(out["road_logits"]) > rule.offroad_p, torch.isin(road, torch.tensor(OFFROAD_CLASSES))
+        off_tp, off_fp, off_fn = (off_tp + int((off & is_off).sum()), off_fp + int((off & ~is_off).sum()),
+                                  off_fn + int((~off & is_off).sum()))
 
     def ratio(a: int, b: int) -> float | None:
         return round(a / b, 4) if b else None  # None (JSON null) where nothing was counted
@@ -109,7 +120,9 @@ def figures(heads, split: dict, rule: SafetyConfig, batch: int = 256) -> dict:
             "false_cells_1m_per_frame": round(near_fp / n, 3) if n else None,
             "light_accuracy": ratio(light_ok, n),
             "stop_light_frames": stop_tp + stop_fn, "stop_light_precision": ratio(stop_tp, stop_tp + stop_fp),
-            "stop_light_recall": ratio(stop_tp, stop_tp + stop_fn), "junction_accuracy": ratio(junction_ok, n)}
+            "stop_light_recall": ratio(stop_tp, stop_tp + stop_fn), "junction_accuracy": ratio(junction_ok, n),
+            "road_cell_accuracy": ratio(road_ok, n * DET_GRID ** 2), "offroad_precision": ratio(off_tp, off_tp + off_fp),
+            "offroad_recall": ratio(off_tp, off_tp + off_fn)}
 
 
 def train_safety(cfg: SafetyTrainConfig, data: Path, init: Path, out: Path, rule: SafetyConfig = SafetyConfig(),
@@ -191,11 +204,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-objects", action="store_true", help="the rule ignores the detection grid (an encoder "
                    "whose tokens carry no object positions: see the held-out figures)")
     p.add_argument("--no-lights", action="store_true", help="the rule does not stop for predicted lights")
+    p.add_argument("--no-road", action="store_true", help="the rule does not cap the speed where the waypoints "
+                   "lead off the predicted road")
+    p.add_argument("--occupied-p", type=float, default=SafetyConfig.occupied_p, help="the rule's threshold on a "
+                   "detection cell's P(occupied) (see the held-out figures in OUT/run.json)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     try:
         cfg = SafetyTrainConfig(**flag_values(a, SafetyTrainConfig))
-        rule = SafetyConfig(objects=not a.no_objects, lights=not a.no_lights)
+        rule = SafetyConfig(objects=not a.no_objects, lights=not a.no_lights, road=not a.no_road,
+                            occupied_p=a.occupied_p)
         ckpt = train_safety(cfg, Path(a.data), Path(a.init), Path(a.out), rule, progress=not a.quiet,
                             cache=Path(a.cache) if a.cache else None)
     except (ValueError, FileNotFoundError) as exc:

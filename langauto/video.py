@@ -1,6 +1,6 @@
 """Route videos (MP4, OpenCV): what the agent saw and did, one frame per 0.1 s step.
 
-Two layouts, both 640 x 560 pixels, with the same heads-up strip at the bottom (the instruction
+Two layouts, both drawn at 640 x 560 pixels and written at 512 x 448, with the same heads-up strip at the bottom (the instruction
 shown, misleading ones marked, the notice, speed, steer/throttle/brake, the running RC/IS/DS, an
 infraction flashed for 1 s when it happens):
 
@@ -28,7 +28,11 @@ import numpy as np
 
 FPS = 10  # one frame per 0.1 s simulation step
 FOURCC = "mp4v"
-WIDTH, HEIGHT = 640, 560  # both layouts
+WIDTH, HEIGHT = 640, 560  # both layouts, as drawn
+# as written: the drawn frame shrunk by 0.8 (INTER_AREA). mp4v has no rate control in the wheel; the
+# shrinking averages away the rain streaks' and LiDAR points' pixel noise: about half the bytes
+# (measured on recorded rain frames: 27.6 -> 14.4 kB a frame; dry 9.0 -> 5.1), the text still legible
+OUT_WIDTH, OUT_HEIGHT = 512, 448
 MAIN_H, HUD_H = 480, 80  # the picture above, the heads-up strip below
 FLASH_FRAMES = 10  # an infraction stays flashed for 1 s
 TOPDOWN_PX_PER_M = 12.0  # 480 px = 40 m across
@@ -223,10 +227,12 @@ class RouteVideo:
         cv2 = _cv2()
         if self._writer is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*FOURCC), self.fps, (WIDTH, HEIGHT))
+            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*FOURCC), self.fps,
+                                           (OUT_WIDTH, OUT_HEIGHT))
             if not self._writer.isOpened():
                 raise RuntimeError(f"{self.path}: OpenCV cannot write {FOURCC} video here")
-        self._writer.write(cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
+        small = cv2.resize(canvas, (OUT_WIDTH, OUT_HEIGHT), interpolation=cv2.INTER_AREA)  # (448, 512, 3)
+        self._writer.write(cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
         self.frames += 1
 
     def close(self) -> Path | None:

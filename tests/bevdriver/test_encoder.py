@@ -171,3 +171,25 @@ def test_the_detection_loss_is_balanced_so_nothing_anywhere_is_no_minimum():
         return (pred[..., 0] - target[..., 0]).abs().mean()
 
     assert int(fitted(plain_mean).sum()) == 0  # it finds neither
+
+
+def test_the_calibrated_detection_loss_gives_p_occupied_where_the_balanced_one_fires():
+    """One cell occupied in 1 of 10 look-alike frames (the same prediction for all): the balanced L1's
+    minimum says "occupied" (above the occupied cells' share), BCE's is P(occupied) = 0.1."""
+    from bevdriver.pretrain_heads import detection_loss
+
+    target = torch.zeros(10, 20, 20, 7)
+    target[0, 5, 10, 0] = 1.0
+
+    def fitted(calibrated: bool) -> float:  # P(occupied) of cell (5, 10) after fitting one shared free grid
+        logits = torch.zeros(1, 20, 20, 7, requires_grad=True)
+        opt = torch.optim.Adam([logits], lr=0.1)
+        for _ in range(300):
+            pred = torch.cat([torch.sigmoid(logits[..., :1]), logits[..., 1:]], dim=-1).expand(10, -1, -1, -1)
+            opt.zero_grad()
+            detection_loss(pred, target, calibrated=calibrated).backward()
+            opt.step()
+        return float(torch.sigmoid(logits[0, 5, 10, 0]))
+
+    assert fitted(calibrated=True) == pytest.approx(0.1, abs=0.02)
+    assert fitted(calibrated=False) > 0.9

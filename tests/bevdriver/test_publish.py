@@ -1,5 +1,7 @@
 """Publishing a recipe's checkpoint: the last stage's weights, every stage's log, the command, the size limit."""
 
+import json
+
 import pytest
 
 from bevdriver.publish import main, publish
@@ -23,6 +25,12 @@ def test_publish_takes_the_stage_it_is_given(tmp_path):
     assert {f.name for f in dest.glob("*_train_log.jsonl")} == {"encoder_train_log.jsonl", "pipeline_train_log.jsonl",
                                                                  "tune_train_log.jsonl"}
     assert (dest / "command.txt").read_text() == "make train-tiny TUNE_STEPS=5\n"
+    _stage(runs, "safety", b"s")  # the safety heads, fitted on the fine-tuned checkpoint or on the pipeline's
+    for init, tuned in ((runs / "tune" / "checkpoint", True), (runs / "pipeline" / "checkpoint", False)):
+        (runs / "safety" / "run.json").write_text(json.dumps({"init": str(init)}))
+        dest = publish(runs, tmp_path / f"c{tuned}", "make train-tiny SAFETY=1", "safety")
+        assert (dest / "weights.pt").read_bytes() == b"s" and (dest / "safety_run.json").exists()
+        assert (dest / "tune_train_log.jsonl").exists() == tuned and (dest / "safety_train_log.jsonl").exists()
 
 
 def test_publish_refuses_a_checkpoint_over_30_mb_and_a_missing_one(tmp_path):

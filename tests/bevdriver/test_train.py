@@ -214,7 +214,10 @@ def test_the_safety_heads_are_fitted_alone_and_the_agent_caps_its_speed_with_the
     meta["safety"].update(light_p=0.0, junction_p=1.0)
     (ckpt / "config.json").write_text(json.dumps(meta))
     agent = BEVDriverAgent(str(ckpt))
-    assert agent.safety is not None and agent.safety.light_p == 0.0
+    assert agent.safety is not None and agent.safety.light_p == 0.0 and agent.safety.road
+    road_rule = meta["safety"].pop("road")  # a rule written before the road head existed: its rule is off
+    (ckpt / "config.json").write_text(json.dumps(meta))
+    assert road_rule is True and BEVDriverAgent(str(ckpt)).safety.road is False
     agent.reset(None)
     ep = next(p for p in data.iterdir() if p.is_dir())
     frame = read_frame(frame_dir(ep, 0))
@@ -228,6 +231,7 @@ def test_the_safety_heads_are_fitted_alone_and_the_agent_caps_its_speed_with_the
     feats = cache_features(model, data, tmp_path / "safety" / "features", 1024, progress=False)
     fig = figures(model.safety_head, _gather(feats, labels_of(data, feats), sorted(feats)), agent.safety)
     assert fig["frames"] > 50 and 0.0 <= fig["light_accuracy"] <= 1.0 and 0.0 <= fig["junction_accuracy"] <= 1.0
+    assert 0.0 <= fig["road_cell_accuracy"] <= 1.0 and fig["offroad_recall"] is not None
     # stage 2 from it keeps the heads and their rule (the encoder stays frozen)
     again = train(TrainConfig(stage="pipeline", steps=1, save_every=100, **SMALL), data, tmp_path / "again",
                   init=str(ckpt), progress=False)
@@ -236,3 +240,4 @@ def test_the_safety_heads_are_fitted_alone_and_the_agent_caps_its_speed_with_the
     with pytest.raises(ValueError, match="val_episodes"):
         train_safety(dataclasses.replace(cfg, val_episodes=1), data, base, tmp_path / "bad", progress=False)
     assert safety_main(["--data", str(data), "--init", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")]) == 1
+    assert safety_main(["--data", str(data), "--init", str(base), "--out", str(tmp_path / "x"), "--occupied-p", "2"]) == 1

@@ -10,7 +10,7 @@ from langauto.cli import main as cli
 from langauto.episode import EpisodeLog, StepRecord
 from langauto.metrics import evaluate, passed_waypoints
 from langauto.runner import RunningScore
-from langauto.video import HEIGHT, WIDTH, project_waypoints, read_video, video_from_log
+from langauto.video import OUT_HEIGHT, OUT_WIDTH, project_waypoints, read_video, video_from_log
 from sumo_scenarios.sensors.rig import CameraConfig
 
 
@@ -75,7 +75,7 @@ def test_a_video_from_a_hand_made_episode_log(tmp_path):
     w.end("completed", "", {"wall_s": 1.0, "steps_per_s": 1.0})
     path, frames = video_from_log(tmp_path / "e.jsonl", tmp_path / "e.mp4")
     n, width, height, _ = read_video(path)
-    assert frames == n == 120 and (width, height) == (WIDTH, HEIGHT)
+    assert frames == n == 120 and (width, height) == (OUT_WIDTH, OUT_HEIGHT)
 
 
 @pytest.mark.sumo
@@ -95,7 +95,7 @@ def test_run_video_and_video_from_the_episode_log(tmp_path):
 
     steps = sum(1 for line in gzip.open(log, "rt") if line.startswith('{"step"'))
     n, width, height, (first, last) = read_video(videos[0])
-    assert n == steps > 50 and (width, height) == (WIDTH, HEIGHT)
+    assert n == steps > 50 and (width, height) == (OUT_WIDTH, OUT_HEIGHT)
     assert videos[0].stat().st_size < 20_000 * n  # mp4v: ~10 kB a frame in clear weather (~25 in rain)
     # the waypoints (cyan line, magenta dots) are drawn into the front view
     front = last[:360, :480].astype(int)
@@ -104,7 +104,7 @@ def test_run_video_and_video_from_the_episode_log(tmp_path):
     assert cli(["rescore", str(out)]) == 0  # a video changes no score
     mp4 = tmp_path / "top.mp4"
     assert cli(["video", str(log), "--out", str(mp4)]) == 0
-    assert read_video(mp4)[:3] == (steps, WIDTH, HEIGHT)
+    assert read_video(mp4)[:3] == (steps, OUT_WIDTH, OUT_HEIGHT)
 
 
 @pytest.mark.sumo
@@ -115,5 +115,5 @@ def test_a_video_from_a_rerun_recording(tmp_path):
     assert cli(["render", "--town", "Town02", "--step", "8", "--record", str(rrd), "--out", sheet]) == 0
     assert cli(["video", str(rrd), "--out", str(mp4)]) == 0
     n, width, height, (first, _last) = read_video(mp4)
-    assert n == 9 and (width, height) == (WIDTH, HEIGHT)  # steps 0..8, each with its four cameras
+    assert n == 9 and (width, height) == (OUT_WIDTH, OUT_HEIGHT)  # steps 0..8, each with its four cameras
     assert first[:360, :480].std() > 10  # the front camera, not a blank
