@@ -10,6 +10,7 @@ a committed checkpoint).
 
 from __future__ import annotations
 
+import json
 import shutil
 import sys
 from pathlib import Path
@@ -22,8 +23,6 @@ STAGES = ("pipeline", "tune", "safety")
 
 def _on_tune(runs: Path) -> bool:
     """Whether the safety heads were fitted on the fine-tuned checkpoint (their run.json's ``init``)."""
-    import json
-
     run = runs / "safety" / "run.json"
     return run.exists() and Path(json.loads(run.read_text()).get("init", "")).parent.name == "tune"
 

@@ -136,17 +136,17 @@ def speed_limit(det: np.ndarray, p_light: np.ndarray, p_junction: float, waypoin
     if seg_len.sum() < 0.05:
         return math.inf, ""  # standing still by the waypoints: nothing to cap
     arc = np.concatenate([[0.0], np.cumsum(seg_len)])  # (K+1,) arc length at each path point
-    road = road_limit(offroad, path, seg, seg_len, arc, cfg) if cfg.road and offroad is not None else math.inf
+    road = road_limit(offroad, path, arc, cfg) if cfg.road and offroad is not None else math.inf
     objects = object_limit(det, path, seg, seg_len, arc, cfg) if cfg.objects else math.inf
     if not math.isfinite(min(road, objects)):
         return math.inf, ""
     return (objects, "object") if objects <= road else (road, "road")
 
 
-def road_limit(offroad: np.ndarray, path: np.ndarray, seg: np.ndarray, seg_len: np.ndarray, arc: np.ndarray,
-               cfg: SafetyConfig, step_m: float = 0.5) -> float:
+def road_limit(offroad: np.ndarray, path: np.ndarray, arc: np.ndarray, cfg: SafetyConfig, step_m: float = 0.5
+               ) -> float:
     """The cap for the road (inf: none). offroad (20, 20) P(off the road) per detection cell; path (K+1, 2)
-    ego frame m (origin, then the waypoints), seg (K, 2), seg_len (K,), arc (K+1,) as ``speed_limit``
+    ego frame m (origin, then the waypoints), arc (K+1,) arc length at each path point, as ``speed_limit``
     builds them. The ego's width less ``road_inset_m`` each side (points at most ``step_m`` apart
     across) is swept along the path
     from the front bumper on, every ``step_m``, out to where the front bumper is when the box centre
@@ -179,7 +179,7 @@ def road_limit(offroad: np.ndarray, path: np.ndarray, seg: np.ndarray, seg_len: 
 def object_limit(det: np.ndarray, path: np.ndarray, seg: np.ndarray, seg_len: np.ndarray, arc: np.ndarray,
                  cfg: SafetyConfig) -> float:
     """The cap for the objects of the detection grid ``det`` (20, 20, 7) in the waypoints' corridor (inf:
-    none); path, seg, seg_len, arc as for ``road_limit``."""
+    none); path and arc as for ``road_limit``, seg (K, 2) and seg_len (K,) the path's segments."""
     plan_t = np.arange(len(path)) * 0.5  # (K+1,) when the plan is at each point
     best = math.inf
     for x, y, yaw, length, width, speed in objects_of(det, cfg.occupied_p):
