@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 
 from bevdriver.config import BEVDriverConfig
+from langauto import dataset as D
 from langauto.control import PIDConfig
 
 DEFAULT_LIDAR_POINTS = 4096
@@ -83,13 +84,32 @@ def load_checkpoint(folder: str | Path):
     folder = Path(folder)
     if not (folder / "config.json").exists() or not (folder / "weights.pt").exists():
         raise FileNotFoundError(f"{folder}: not a BEVDriver checkpoint (config.json and weights.pt expected)")
-    meta = json.loads((folder / "config.json").read_text())
-    cfg = _resolved(BEVDriverConfig.from_dict(meta["model"]), folder)
+    meta = D.read_json(folder / "config.json")
+    with D.reading(folder / "config.json"):
+        cfg = _resolved(BEVDriverConfig.from_dict(meta["model"]), folder)
+        points = meta.get("lidar_points", DEFAULT_LIDAR_POINTS)
+        if isinstance(points, bool) or not isinstance(points, int) or not 1 <= points <= 1_000_000:
+            raise ValueError(f"field lidar_points: expected an int in [1, 1000000], got {points!r}")
+    if cfg.llm.path and not (Path(cfg.llm.path) / "config.json").is_file():
+        raise ValueError(f"{folder}/config.json: field model.llm.path: {cfg.llm.path} is not a Hugging Face "
+                         "model folder")
+    weights = folder / "weights.pt"
+    try:
+        state = torch.load(weights, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch's own messages run to many lines: corrupt, truncated, not a torch file
+        raise ValueError(f"{weights}: not a readable torch file ({type(exc).__name__}: corrupt or "
+                         "truncated?)") from exc
+    if not isinstance(state, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor)
+                                              for k, v in state.items()):
+        raise ValueError(f"{weights}: expected a dict of named tensors (a state dict)")
     model = _build(cfg)
-    state = torch.load(folder / "weights.pt", map_location="cpu", weights_only=True)
     own = model.state_dict()
     unknown = sorted(set(state) - set(own))
     if unknown:
-        raise ValueError(f"{folder}/weights.pt: tensors the model does not have: {', '.join(unknown[:5])}")
+        raise ValueError(f"{weights}: tensors the model does not have: {', '.join(unknown[:5])}")
+    wrong = [f"{k} {tuple(v.shape)} (the model's: {tuple(own[k].shape)})" for k, v in state.items()
+             if v.shape != own[k].shape]
+    if wrong:
+        raise ValueError(f"{weights}: tensors of the wrong shape: {', '.join(wrong[:3])}")
     model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=False)
     return model.eval(), meta

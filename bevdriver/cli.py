@@ -17,27 +17,32 @@ import json
 import sys
 from pathlib import Path
 
+from langauto.cli import guarded, out_file, positive_int
+
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    """Run one command; a bad input or option ends in one ``error:`` line (``--debug``: the traceback)."""
+    return guarded(_main, argv)
+
+
+def _main(argv: list[str]) -> int:
     if argv and argv[0] == "train-encoder":
-        from bevdriver.train import main as train_main
+        from bevdriver.train import _main as train_main  # the bodies: this main is the error boundary
 
         return train_main(["encoder", *argv[1:]])
     if argv and argv[0] == "train":
-        from bevdriver.train import main as train_main
+        from bevdriver.train import _main as train_main
 
         rest = [a for a in argv[1:] if a != "--end-to-end"]
         return train_main(["end_to_end" if "--end-to-end" in argv else "pipeline", *rest])
     if argv and argv[0] == "train-safety":
-        from bevdriver.train_safety import main as safety_main
+        from bevdriver.train_safety import _main as safety_main
 
         return safety_main(argv[1:])
     if argv and argv[0] == "build-llm":
-        from bevdriver.llm import main as llm_main
+        from bevdriver.llm import _main as llm_main
 
-        llm_main(argv[1:])
-        return 0
+        return llm_main(argv[1:])
     p = argparse.ArgumentParser(prog="bevdriver", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
@@ -49,17 +54,13 @@ def main(argv: list[str] | None = None) -> int:
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ev.add_argument("--checkpoint", required=True)
     ev.add_argument("--data", required=True, help="a dataset folder (the validation split)")
-    ev.add_argument("--history", type=int, default=16)
-    ev.add_argument("--max-windows", type=int, help="evaluate only this many windows")
-    ev.add_argument("--out", help="also write the figures as JSON here")
+    ev.add_argument("--history", type=positive_int(40), default=16, help="frames per window (1-40)")
+    ev.add_argument("--max-windows", type=positive_int(10**9), help="evaluate only this many windows")
+    ev.add_argument("--out", type=out_file(".json"), help="also write the figures as JSON here")
     a = p.parse_args(argv)
     from bevdriver.evaluate import eval_open_loop, write_report
 
-    try:
-        result = eval_open_loop(a.checkpoint, a.data, a.history, max_windows=a.max_windows)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    result = eval_open_loop(a.checkpoint, a.data, a.history, max_windows=a.max_windows)
     print(json.dumps(result, indent=1))
     if a.out:
         write_report(result, Path(a.out))

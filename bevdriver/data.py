@@ -37,7 +37,6 @@ before the clip's start are not used), padded at the end to ``history`` frames w
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import torch
@@ -93,7 +92,9 @@ def light_label(meas: dict) -> int:
 
 def _episodes(root: Path) -> list[Path]:
     index = root / "index.json"
-    episodes = json.loads(index.read_text()) if index.exists() else []
+    episodes = D.read_json(index, list) if index.exists() else []
+    if not all(isinstance(ep, dict) and isinstance(ep.get("route_id"), str) and ep["route_id"] for ep in episodes):
+        raise ValueError(f"{index}: expected a list of {{\"route_id\": name, ...}} entries")
     return [root / ep["route_id"] for ep in episodes]
 
 
@@ -106,8 +107,8 @@ class ClipDataset(Dataset):
         self.history, self.lidar_points, self.pad = history, lidar_points, pad
         self.items: list[tuple[Path, dict]] = []
         for ep_dir in _episodes(self.root):
-            for clip in json.loads((ep_dir / "clips.json").read_text())["clips"]:
-                if clip["misleading"] and not include_misleading:
+            for clip in D.read_clips(ep_dir):
+                if clip.get("misleading", False) and not include_misleading:
                     continue
                 if D.frame_dir(ep_dir, clip["end"]).exists():
                     self.items.append((ep_dir, clip))
@@ -127,17 +128,17 @@ class ClipDataset(Dataset):
         brake = torch.zeros(t, dtype=torch.long)  # (T,)
         for j, step in enumerate(steps):
             folder = D.frame_dir(ep_dir, step)
-            x = frame_inputs(D.read_frame(folder), self.lidar_points)
-            if out is None:  # (T, ...) zeros: padding stays zero
-                out = {k: torch.zeros((t, *v.shape), dtype=v.dtype) for k, v in x.items()}
-            for k, v in x.items():
-                out[k][j] = v
-            meas = D.read_measurements(folder)
-            speed[j] = meas["speed"]
-            waypoints[j] = torch.from_numpy(D.waypoint_targets(meas["future_waypoints"]))
-            known = meas.get("future_known", D.FUTURE_STEPS)  # datasets before format 2: all driven
-            waypoint_valid[j] = torch.tensor([k <= known for k in WAYPOINT_STEPS])
-            brake[j] = int(meas["should_brake"])
+            with D.reading(folder):
+                x = frame_inputs(D.read_frame(folder), self.lidar_points)
+                if out is None:  # (T, ...) zeros: padding stays zero
+                    out = {k: torch.zeros((t, *v.shape), dtype=v.dtype) for k, v in x.items()}
+                for k, v in x.items():
+                    out[k][j] = v
+                meas = D.read_measurements(folder)
+                speed[j] = meas["speed"]
+                waypoints[j] = torch.from_numpy(D.waypoint_targets(meas["future_waypoints"]))
+                waypoint_valid[j] = torch.from_numpy(D.waypoint_valid(meas))  # driven by the expert's own controls
+                brake[j] = int(meas["should_brake"])
         completed = torch.zeros(t, dtype=torch.long)  # (T,)
         if clip.get("completed", True):  # not when the clip was cut by the 20 s cap or the episode's end
             completed[n - 1] = 1
@@ -158,7 +159,8 @@ class FrameDataset(Dataset):
         self.episodes = _episodes(self.root)
         self.index: list[tuple[int, int]] = []  # (episode, step), steps ascending within an episode
         for e, ep_dir in enumerate(self.episodes):
-            steps = sorted(int(p.name) for p in (ep_dir / D.FRAMES_DIR).iterdir() if p.name.isdigit())
+            with D.reading(ep_dir / D.FRAMES_DIR):
+                steps = sorted(int(p.name) for p in (ep_dir / D.FRAMES_DIR).iterdir() if p.name.isdigit())
             self.index.extend((e, s) for s in steps)
 
     def __len__(self) -> int:
@@ -167,6 +169,10 @@ class FrameDataset(Dataset):
     def __getitem__(self, i: int) -> dict:
         e, step = self.index[i]
         folder = D.frame_dir(self.episodes[e], step)
+        with D.reading(folder):
+            return self._item(folder, e, step)
+
+    def _item(self, folder: Path, e: int, step: int) -> dict:
         meas = D.read_measurements(folder)
         return {**frame_inputs(D.read_frame(folder), self.lidar_points),
                 "detection": torch.from_numpy(D.read_detection(folder)),  # (20, 20, 7)

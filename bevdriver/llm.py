@@ -14,6 +14,7 @@ The tiny LLM "as a folder" like any other: :func:`make_tiny_llm_folder` trains t
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import torch
@@ -138,15 +139,25 @@ def decoder_of(model):
     return base.get_decoder()
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
+    from langauto.cli import guarded
+
+    return guarded(_main, argv)
+
+
+def _main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="python -m bevdriver.llm", description="Build the tiny LLM as a local HF folder.",
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("out", help="folder to write (config.json, model.safetensors, tokenizer files)")
     p.add_argument("--steps", type=int, default=300, help="causal-LM pre-training steps on the corpus")
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
+    out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder")
     print(make_tiny_llm_folder(a.out, steps=a.steps, seed=a.seed))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

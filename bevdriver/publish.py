@@ -10,10 +10,11 @@ a committed checkpoint).
 
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 from pathlib import Path
+
+from langauto import dataset as D
 
 LIMIT_BYTES = 30 << 20
 
@@ -24,7 +25,12 @@ STAGES = ("pipeline", "tune", "safety")
 def _on_tune(runs: Path) -> bool:
     """Whether the safety heads were fitted on the fine-tuned checkpoint (their run.json's ``init``)."""
     run = runs / "safety" / "run.json"
-    return run.exists() and Path(json.loads(run.read_text()).get("init", "")).parent.name == "tune"
+    if not run.exists():
+        return False
+    init = D.read_json(run).get("init", "")
+    if not isinstance(init, str):
+        raise ValueError(f"{run}: field 'init': expected the checkpoint folder's path, got {init!r}")
+    return Path(init).parent.name == "tune"
 
 
 def publish(runs: Path, dest: Path, command: str, stage: str = "pipeline") -> Path:
@@ -34,11 +40,18 @@ def publish(runs: Path, dest: Path, command: str, stage: str = "pipeline") -> Pa
     src = runs / stage / "checkpoint"
     if not (src / "weights.pt").exists():
         raise FileNotFoundError(f"{src}: no trained checkpoint")
+    if dest.exists() and not dest.is_dir():
+        raise ValueError(f"{dest}: exists and is not a folder (DEST is the checkpoint folder, replaced)")
+    stages = ["llm", "encoder", "pipeline"] + (["tune"] if stage == "tune" or (stage == "safety" and _on_tune(runs))
+                                               else []) + (["safety"] if stage == "safety" else [])
+    target = dest.resolve()
+    for read in [runs / name for name in stages]:  # DEST is replaced: it must not be, hold or lie in what is read
+        r = read.resolve()
+        if target == r or target in r.parents or r in target.parents:
+            raise ValueError(f"{dest}: would replace the run it publishes from ({read}): choose another DEST")
     if dest.exists():
         shutil.rmtree(dest)
     shutil.copytree(src, dest)
-    stages = ["llm", "encoder", "pipeline"] + (["tune"] if stage == "tune" or (stage == "safety" and _on_tune(runs))
-                                               else []) + (["safety"] if stage == "safety" else [])
     for name in stages:
         for f, out in (("pretrain_log.jsonl", f"{name}_train_log.jsonl"), ("train_log.jsonl", f"{name}_train_log.jsonl"),
                        ("loss.png", f"{name}_loss.png"), ("run.json", f"{name}_run.json")):
@@ -53,6 +66,12 @@ def publish(runs: Path, dest: Path, command: str, stage: str = "pipeline") -> Pa
 
 
 def main(argv: list[str] | None = None) -> int:
+    from langauto.cli import guarded
+
+    return guarded(_main, argv)
+
+
+def _main(argv: list[str]) -> int:
     import argparse
 
     p = argparse.ArgumentParser(prog="python -m bevdriver.publish", description=__doc__.splitlines()[0])
@@ -61,11 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("command", help="the exact command that made it, for command.txt")
     p.add_argument("stage", nargs="?", default="pipeline", choices=STAGES)
     a = p.parse_args(argv)
-    try:
-        publish(a.runs, a.dest, a.command, a.stage)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    publish(a.runs, a.dest, a.command, a.stage)
     return 0
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from langauto import dataset as D
 from sumo_scenarios.configs import add_flags, flag_values, from_known
 
 STAGES = ("encoder", "pipeline", "end_to_end")
@@ -111,13 +112,12 @@ class WindowDataset(Dataset):
 
     def __init__(self, root: Path, history: int, stride: int, lidar_points: int, features: dict | None = None):
         from bevdriver import data as BD
-        from langauto import dataset as D
 
         self.BD, self.D = BD, D
         self.history, self.lidar_points, self.features = history, lidar_points, features
         self.items: list[tuple[Path, dict, int]] = []
         for ep_dir in BD._episodes(Path(root)):
-            for clip in json.loads((ep_dir / "clips.json").read_text())["clips"]:
+            for clip in D.read_clips(ep_dir):
                 last = clip.get("shown_end", clip["end"])
                 ends = list(range(clip["start"] + stride - 1, last, stride)) + [last]
                 for end in ends:
@@ -159,22 +159,28 @@ class WindowDataset(Dataset):
             out["bev"] = torch.cat([bev, bev.new_zeros(t - n, *bev.shape[1:])])  # (T, S, d)
         for j, step in enumerate(steps):
             folder = D.frame_dir(ep_dir, step)
-            if self.features is None:
-                x = self.BD.frame_inputs(D.read_frame(folder), self.lidar_points)
-                for k, v in x.items():
-                    out.setdefault(k, torch.zeros((t, *v.shape), dtype=v.dtype))[j] = v
-            meas = D.read_measurements(folder)
-            speed[j] = meas["speed"]
-            waypoints[j] = torch.from_numpy(D.waypoint_targets(meas["future_waypoints"]))
-            known = meas.get("future_known", D.FUTURE_STEPS)
-            wp_valid[j] = torch.tensor([k <= known for k in D.WAYPOINT_STEPS])
-            brake[j] = int(meas["should_brake"])
+            with D.reading(folder):
+                self._frame(folder, j, out, speed, waypoints, wp_valid, brake)
         completed = torch.zeros(t, dtype=torch.long)  # (T,)
         if end == clip["end"] and clip.get("completed", True):
             completed[n - 1] = 1
         valid = torch.arange(t) < n  # (T,)
         return {**out, "speed": speed, "waypoints": waypoints, "waypoint_valid": wp_valid, "completed": completed,
                 "brake": brake, "valid": valid, "instruction": clip["text"]}
+
+    def _frame(self, folder: Path, j: int, out: dict, speed, waypoints, wp_valid, brake) -> None:
+        """Row j of a window's tensors (speed (T,), waypoints (T, 5, 2), wp_valid (T, 5), brake (T,), and the
+        sensor inputs in ``out`` without cached features) from one frame folder."""
+        D = self.D
+        if self.features is None:
+            x = self.BD.frame_inputs(D.read_frame(folder), self.lidar_points)
+            for k, v in x.items():
+                out.setdefault(k, torch.zeros((self.history, *v.shape), dtype=v.dtype))[j] = v
+        meas = D.read_measurements(folder)
+        speed[j] = meas["speed"]
+        waypoints[j] = torch.from_numpy(D.waypoint_targets(meas["future_waypoints"]))
+        wp_valid[j] = torch.from_numpy(D.waypoint_valid(meas))
+        brake[j] = int(meas["should_brake"])
 
 
 def pool_of(kinds: list[str], cfg: TrainConfig) -> list[int]:
@@ -245,12 +251,22 @@ def encoder_hash(model) -> str:
     return h.hexdigest()[:16]
 
 
+def _cached(f: Path) -> dict | None:
+    """A cache file's {"steps", "features"}, or None where it is missing or unreadable (computed again)."""
+    try:
+        blob = torch.load(f, weights_only=True)
+    except Exception:  # missing, torn or corrupt: the cache is ours to rebuild, nothing is lost
+        return None
+    ok = isinstance(blob, dict) and isinstance(blob.get("features"), torch.Tensor) and isinstance(
+        blob.get("steps"), list) and len(blob["steps"]) == len(blob["features"])
+    return blob if ok else None
+
+
 @torch.no_grad()
 def cache_features(model, root: Path, cache: Path, lidar_points: int, progress: bool = True) -> dict:
     """Every frame's BEV tokens from the frozen encoder, one float16 file per episode under
     ``cache/<encoder hash>/`` (computed once; a changed encoder gets a new folder)."""
     from bevdriver import data as BD
-    from langauto import dataset as D
 
     folder = Path(cache) / encoder_hash(model)
     folder.mkdir(parents=True, exist_ok=True)
@@ -260,7 +276,8 @@ def cache_features(model, root: Path, cache: Path, lidar_points: int, progress: 
     bar = _bar(len(episodes), "caching BEV features", progress)
     for ep_dir in episodes:
         f = folder / f"{ep_dir.name}.pt"
-        if not f.exists():
+        blob = _cached(f)
+        if blob is None:
             steps = sorted(int(p.name) for p in (ep_dir / D.FRAMES_DIR).iterdir() if p.name.isdigit())
             feats = []
             for i in range(0, len(steps), 16):
@@ -268,16 +285,29 @@ def cache_features(model, root: Path, cache: Path, lidar_points: int, progress: 
                 rgb = torch.stack([x["rgb"] for x in xs])  # (b, 4, 3, H, W)
                 lidar = torch.stack([x["lidar"] for x in xs])  # (b, P, 4)
                 feats.append(model.encoder(rgb, lidar).half())  # (b, S, d)
+            blob = {"steps": steps, "features": torch.cat(feats)}
             tmp = f.with_suffix(".tmp")
-            torch.save({"steps": steps, "features": torch.cat(feats)}, tmp)
+            torch.save(blob, tmp)
             tmp.replace(f)
-        blob = torch.load(f, weights_only=True)
         out[ep_dir.name] = (blob["features"], {s: i for i, s in enumerate(blob["steps"])})
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
     return out
+
+
+def _log_step(line: str, k: int, last: bool) -> float:
+    """The step of line ``k`` of train_log.jsonl (inf for a last line torn by a kill, so it is dropped)."""
+    try:
+        row = json.loads(line)
+    except json.JSONDecodeError:
+        if last:
+            return math.inf
+        raise ValueError(f"line {k}: not JSON: {line[:60]!r}") from None
+    if not isinstance(row, dict) or isinstance(row.get("step"), bool) or not isinstance(row.get("step"), int):
+        raise ValueError(f"line {k}: expected {{\"step\": int, ...}}, got {line[:60]!r}")
+    return row["step"]
 
 
 # ------------------------------------------------------------------------------------------ train
@@ -370,26 +400,31 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
 
     torch.set_num_threads(cfg.threads)
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder (--out is the run folder)")
     out.mkdir(parents=True, exist_ok=True)
     stamp = {"config": dataclasses.asdict(cfg), "data": str(Path(data).resolve()), "init": init or ""}
     run_file = out / "run.json"
-    if run_file.exists() and json.loads(run_file.read_text()) != stamp:
+    if run_file.exists() and D.read_json(run_file) != stamp:
         raise ValueError(f"{out} holds a run of another configuration: use a new --out folder")
     run_file.write_text(json.dumps(stamp, indent=1))
     torch.manual_seed(cfg.seed)
     model, heads, opt, peaks, init_meta = build(cfg, init)
     start = 0
     state_file = out / "state.pt"
-    if state_file.exists():  # resume after a kill
-        state = torch.load(state_file, map_location="cpu", weights_only=False)
-        model.load_state_dict(state["model"])
-        if heads is not None:
-            heads.load_state_dict(state["heads"])
-        opt.load_state_dict(state["opt"])
-        torch.set_rng_state(state["rng"])  # dropout continues as if never stopped
-        start = state["step"]
+    if state_file.exists():  # resume after a kill (an unreadable state.pt: delete it to start over)
+        with D.reading(state_file):
+            state = torch.load(state_file, map_location="cpu", weights_only=False)
+            model.load_state_dict(state["model"])
+            if heads is not None:
+                heads.load_state_dict(state["heads"])
+            opt.load_state_dict(state["opt"])
+            torch.set_rng_state(state["rng"])  # dropout continues as if never stopped
+            start = state["step"]
     log_file = out / "train_log.jsonl"
-    kept = [x for x in (log_file.read_text().splitlines() if log_file.exists() else []) if json.loads(x)["step"] <= start]
+    with D.reading(log_file):  # the last line may be torn by a kill: it goes with the steps after the state
+        lines = [x for x in (log_file.read_text().splitlines() if log_file.exists() else []) if x.strip()]
+        kept = [x for k, x in enumerate(lines, 1) if _log_step(x, k, k == len(lines)) <= start]
     log_file.write_text("".join(x + "\n" for x in kept))
     if cfg.stage == "encoder":
         dataset = FrameDataset(data, cfg.lidar_points)
@@ -501,6 +536,12 @@ def plot_log(log_file: Path, png: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from langauto.cli import guarded
+
+    return guarded(_main, argv)
+
+
+def _main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="python -m bevdriver.train", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("stage", choices=STAGES)
@@ -511,13 +552,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     values = flag_values(a, TrainConfig, skip=("stage",))
-    try:
-        cfg = TrainConfig(stage=a.stage, **values)
-        ckpt = train(cfg, Path(a.data), Path(a.out), a.init, progress=not a.quiet)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    print(ckpt)
+    cfg = TrainConfig(stage=a.stage, **values)
+    print(train(cfg, Path(a.data), Path(a.out), a.init, progress=not a.quiet))
     return 0
 
 

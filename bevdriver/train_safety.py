@@ -191,8 +191,13 @@ def train_safety(cfg: SafetyTrainConfig, data: Path, init: Path, out: Path, rule
 
 
 def main(argv: list[str] | None = None) -> int:
+    from langauto.cli import guarded
+
+    return guarded(_main, argv)
+
+
+def _main(argv: list[str]) -> int:
     import argparse
-    import sys
 
     p = argparse.ArgumentParser(prog="bevdriver train-safety", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -210,15 +215,11 @@ def main(argv: list[str] | None = None) -> int:
                    "detection cell's P(occupied) (see the held-out figures in OUT/run.json)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
-    try:
-        cfg = SafetyTrainConfig(**flag_values(a, SafetyTrainConfig))
-        rule = SafetyConfig(objects=not a.no_objects, lights=not a.no_lights, road=not a.no_road,
-                            occupied_p=a.occupied_p)
-        ckpt = train_safety(cfg, Path(a.data), Path(a.init), Path(a.out), rule, progress=not a.quiet,
-                            cache=Path(a.cache) if a.cache else None)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    cfg = SafetyTrainConfig(**flag_values(a, SafetyTrainConfig))
+    rule = SafetyConfig(objects=not a.no_objects, lights=not a.no_lights, road=not a.no_road,
+                        occupied_p=a.occupied_p)
+    ckpt = train_safety(cfg, Path(a.data), Path(a.init), Path(a.out), rule, progress=not a.quiet,
+                        cache=Path(a.cache) if a.cache else None)
     print(ckpt)
     return 0
 

@@ -12,6 +12,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -196,7 +197,11 @@ def check_agent_importable(name: str) -> None:
 
 
 def _one_line(text: str) -> str:
-    return "; ".join(ln.strip() for ln in str(text).splitlines() if ln.strip()) or "(no message)"
+    lines = [ln.strip() for ln in str(text).splitlines() if ln.strip()]
+    if any(ln.startswith("Original Traceback") for ln in lines):  # torch's DataLoader re-raises a worker's error
+        starts = [k for k, ln in enumerate(lines) if re.match(r"[A-Za-z_.]+(Error|Exception): ", ln)]
+        lines = lines[starts[-1]:] if starts else lines[-1:]  # with its traceback: keep the error itself
+    return "; ".join(lines) or "(no message)"
 
 
 def _towns_build(args) -> int:
@@ -646,17 +651,34 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; every user mistake ends in one ``error:`` line (exit 2 usage, 1 input)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+
+    def command() -> int:
+        args = build_parser().parse_args(argv)
+        args.debug = getattr(args, "debug", False) or debug
+        return args.func(args)
+
+    return reported(command, debug)
+
+
+def guarded(body, argv: list[str] | None = None) -> int:
+    """``reported(lambda: body(argv))`` for another tool's entry point (``bevdriver``): ``--debug`` anywhere in
+    argv asks for tracebacks and is taken out before ``body`` parses the rest."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return reported(lambda: body([a for a in argv if a != "--debug"]), "--debug" in argv)
+
+
+def reported(command, debug: bool = False) -> int:
+    """Run ``command()`` (returns the exit code); whatever it raises ends in one ``error:`` line on stderr:
+    exit 2 for usage, 1 for input (files, values) and for our own bugs (with --debug: the traceback too)."""
     import traceback
 
     from sumo_scenarios.scenario import ScenarioError
     from towns import BuildError
 
-    argv = list(sys.argv[1:] if argv is None else argv)
-    debug = "--debug" in argv
     try:
-        args = build_parser().parse_args(argv)
-        args.debug = getattr(args, "debug", False) or debug
-        return args.func(args)
+        return command()
     except UsageError as exc:
         if debug:
             traceback.print_exc()

@@ -131,7 +131,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
     ep_dir = Path(out_dir) / route.id
     done = ep_dir / "episode.json"
     if done.exists():
-        return json.loads(done.read_text())
+        return _episode_record(done)
     if ep_dir.exists():
         shutil.rmtree(ep_dir)  # a half-written episode is collected again from the start
     (ep_dir / D.FRAMES_DIR).mkdir(parents=True)
@@ -260,8 +260,17 @@ def _clips(instructor: Instructor, shown_log: list, cfg: CollectConfig, route_do
     return {"clips": clips, "notices": notices, "frames": n}
 
 
+def _episode_record(path: Path) -> dict:
+    """A finished episode's episode.json (a ValueError naming it where it is not one)."""
+    ep = D.read_json(path)
+    if not isinstance(ep.get("route_id"), str) or not isinstance(ep.get("frames"), int):
+        raise ValueError(f"{path}: expected an episode record with 'route_id' and 'frames' (delete the folder to "
+                         "collect it again)")
+    return ep
+
+
 def write_index(out_dir: Path) -> list[dict]:
-    eps = [json.loads(p.read_text()) for p in sorted(Path(out_dir).glob("*/episode.json"))]
+    eps = [_episode_record(p) for p in sorted(Path(out_dir).glob("*/episode.json"))]
     (Path(out_dir) / "index.json").write_text(json.dumps(eps, indent=1))
     return eps
 
@@ -286,6 +295,10 @@ def collect(routes: list[Route], out_dir: Path, cfg: CollectConfig = CollectConf
     single_threaded_children()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    for done in sorted(out_dir.glob("*/episode.json")):  # a resumed collection must not mix two recorders' data
+        if _episode_record(done).get("format") != FORMAT:
+            raise ValueError(f"{out_dir} holds episodes of another recorder format ({done}: "
+                             f"{_episode_record(done).get('format')!r}, this one writes {FORMAT}): use a new --out folder")
     todo = [r for r in routes if not (out_dir / r.id / "episode.json").exists()]
     bar = None
     if progress and todo:

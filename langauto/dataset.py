@@ -31,8 +31,10 @@ from __future__ import annotations
 
 import io
 import json
+import pickle
 import shutil
 from collections.abc import Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -211,8 +213,56 @@ def write_frame(folder: str | Path, files: Mapping[str, bytes]) -> None:
     tmp.rename(folder)
 
 
+class FileError(ValueError):
+    """A file of the dataset contract (or a folder of them) that is not what it should be; names it."""
+
+
+@contextmanager
+def reading(path: str | Path):
+    """Whatever goes wrong reading ``path`` (a missing key, a wrong type, a corrupt file) is raised again
+    as one FileError (a ValueError) that names it: ``with reading(folder): meas["speed"] ...``."""
+    try:
+        yield
+    except FileError:
+        raise  # names its own file (one read inside another's)
+    except KeyError as exc:
+        raise FileError(f"{path}: missing field {exc}") from exc
+    except ValueError as exc:
+        raise FileError(f"{path}: {exc}") from exc
+    except (TypeError, OSError, EOFError, RuntimeError, pickle.UnpicklingError) as exc:
+        raise FileError(f"{path}: {type(exc).__name__}: {exc}") from exc
+
+
+def read_json(path: str | Path, kind: type = dict):
+    """A JSON file that must hold a ``kind`` (dict or list); a ValueError naming the file otherwise."""
+    with reading(path):
+        value = json.loads(Path(path).read_text())
+    if not isinstance(value, kind):
+        raise FileError(f"{path}: expected a JSON {'object' if kind is dict else 'list'}, got {type(value).__name__}")
+    return value
+
+
+def read_clips(ep_dir: str | Path) -> list[dict]:
+    """An episode's instruction clips (``clips.json``), each checked: int start <= end (and shown_end >= end
+    where given), str text, bool misleading."""
+    path = Path(ep_dir) / "clips.json"
+    clips = read_json(path).get("clips")
+    if not isinstance(clips, list):
+        raise FileError(f"{path}: field 'clips': expected a list")
+    for k, c in enumerate(clips):
+        ints = [c.get(f) for f in ("start", "end", "shown_end") if f in c] if isinstance(c, dict) else []
+        if not isinstance(c, dict) or "start" not in c or "end" not in c or any(
+                isinstance(v, bool) or not isinstance(v, int) for v in ints):
+            raise FileError(f"{path}: clip {k}: expected integer 'start' and 'end' frames, got {c!r:.80}")
+        if not 0 <= c["start"] <= c["end"] <= c.get("shown_end", c["end"]):
+            raise FileError(f"{path}: clip {k}: expected 0 <= start <= end <= shown_end, got {ints}")
+        if not isinstance(c.get("text"), str) or not isinstance(c.get("misleading", False), bool):
+            raise FileError(f"{path}: clip {k}: expected a 'text' string and a true/false 'misleading'")
+    return clips
+
+
 def read_measurements(folder: str | Path) -> dict:
-    return json.loads((Path(folder) / MEASUREMENTS_FILE).read_text())
+    return read_json(Path(folder) / MEASUREMENTS_FILE)
 
 
 def read_detection(folder: str | Path) -> np.ndarray:
@@ -259,6 +309,15 @@ def waypoint_targets(future_positions) -> np.ndarray:
     if fut.shape != (FUTURE_STEPS, 2):
         raise ValueError(f"future_waypoints: expected ({FUTURE_STEPS}, 2), got {fut.shape}")
     return fut[[k - 1 for k in WAYPOINT_STEPS]]
+
+
+def waypoint_valid(meas: dict) -> np.ndarray:
+    """(5,) bool: which of a frame's 5 waypoints are real targets: the positions really driven
+    (``future_known``; datasets before format 2: all), the one rule every loader reads."""
+    known = meas.get("future_known", FUTURE_STEPS)
+    if isinstance(known, bool) or not isinstance(known, int):
+        raise ValueError(f"field 'future_known': expected an int, got {known!r}")
+    return np.array([k <= known for k in WAYPOINT_STEPS])
 
 
 def fixed_points(lidar: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:

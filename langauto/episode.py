@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import gzip
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -126,17 +127,57 @@ def compress(path: Path, dest: Path) -> Path:
     return dest
 
 
+def _checked(d, cls, where: str) -> dict:
+    """``d`` if it is an object whose scalar fields of dataclass ``cls`` have their declared types (finite
+    numbers, ints, strings, true/false); a ValueError naming ``where`` and the field otherwise."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{where}: expected an object, got {type(d).__name__}")
+    unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)})
+    if unknown:
+        raise ValueError(f"{where}: unknown field {unknown[0]!r}")
+    for f in dataclasses.fields(cls):
+        if f.name not in d:
+            continue
+        v, ok = d[f.name], True
+        if f.type == "float":
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        elif f.type == "int":
+            ok = isinstance(v, int) and not isinstance(v, bool)
+        elif f.type in ("str", "bool"):
+            ok = isinstance(v, str if f.type == "str" else bool)
+        elif f.type.startswith(("tuple", "list")):
+            ok = isinstance(v, list)
+        if not ok:
+            raise ValueError(f"{where}: field {f.name!r}: expected {f.type}, got {v!r:.40}")
+    return d
+
+
 def read_episode(path: Path) -> tuple[EpisodeLog, dict, dict]:
-    """(log, meta, end) from a log file (plain or .gz). A log with no end line reads as not finished."""
+    """(log, meta, end) from a log file (plain or .gz). A log with no end line reads as not finished.
+    A file that is not one (torn, wrong fields, wrong types) raises a ValueError naming it and the line."""
     path = Path(path)
     opener = gzip.open if path.suffix == ".gz" else open
-    with opener(path, "rt") as f:
-        lines = [json.loads(x) for x in f if x.strip()]
-    if not lines or "header" not in lines[0]:
-        raise ValueError(f"{path}: not an episode log (no header line)")
-    header, meta = lines[0]["header"], lines[0]["meta"]
-    end = lines[-1].get("end", {}) if len(lines) > 1 else {}
-    steps = [step_from_dict(x) for x in lines[1:] if "end" not in x]
-    log = EpisodeLog(**{**header, "waypoints": [tuple(w) for w in header["waypoints"]]}, steps=steps,
-                     termination=end.get("termination", ""), crash=end.get("crash", ""))
+    try:
+        with opener(path, "rt") as f:
+            lines = [json.loads(x) for x in f if x.strip()]
+        if not lines or not isinstance(lines[0], dict) or "header" not in lines[0]:
+            raise ValueError("no header line")
+        header = _checked(lines[0]["header"], EpisodeLog, "line 1: header")
+        meta = lines[0].get("meta", {})
+        if not isinstance(meta, dict) or header.get("dt_s", 0) <= 0:
+            raise ValueError("line 1: expected a 'meta' object and a 'dt_s' > 0 in the header")
+        for k, x in enumerate(lines[1:], 2):
+            if not isinstance(x, dict) or ("end" in x and not isinstance(x["end"], dict)):
+                raise ValueError(f"line {k}: expected a step object or an end object")
+        end = lines[-1].get("end", {}) if len(lines) > 1 else {}
+        steps = [step_from_dict(_checked(x, StepRecord, f"line {k}")) for k, x in enumerate(lines[1:], 2)
+                 if "end" not in x]
+        log = EpisodeLog(**{**header, "waypoints": [tuple(w) for w in header["waypoints"]]}, steps=steps,
+                         termination=str(end.get("termination", "")), crash=str(end.get("crash", "")))
+    except FileNotFoundError:
+        raise
+    except (ValueError, KeyError, TypeError, AttributeError, EOFError, OSError, UnicodeDecodeError) as exc:
+        what = f"missing field {exc}" if isinstance(exc, KeyError) else (
+            str(exc) if type(exc) is ValueError else f"{type(exc).__name__}: {exc}")
+        raise ValueError(f"{path}: not an episode log ({what})") from exc
     return log, meta, end

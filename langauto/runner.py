@@ -484,13 +484,19 @@ def read_results(path: Path) -> list[dict]:
     if not path.exists():
         return []
     rows = []
-    for line in path.read_text().splitlines():
+    for k, line in enumerate(path.read_text().splitlines(), 1):
         line = line.strip()
         if line:
             try:
-                rows.append(json.loads(line))
+                row = json.loads(line)
             except json.JSONDecodeError:
                 continue  # a line cut short by a kill: that route runs again
+            if not (isinstance(row, dict) and isinstance(row.get("route_id"), str) and isinstance(row.get("rep"), int)
+                    and all(isinstance(row.get(m), (int, float)) and not isinstance(row.get(m), bool)
+                            for m in ("ds", "rc", "is"))):
+                raise ValueError(f"{path}: line {k}: expected a result row (route_id, rep, ds, rc, is, ...), "
+                                 f"got {line[:60]}")
+            rows.append(row)
     return rows
 
 
@@ -503,7 +509,11 @@ def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: i
     config = out_dir / "config.json"
     scored = {k: v for k, v in _cfg_to_dict(cfg).items() if k not in UNSCORED}
     if config.exists() and results.exists():
-        before = json.loads(config.read_text()).get("run", {})
+        from langauto.dataset import read_json
+
+        before = read_json(config).get("run")
+        if not isinstance(before, dict):
+            raise ValueError(f"{config}: expected an object with a 'run' object (a run's config.json)")
         before = {k: v for k, v in before.items() if k not in UNSCORED}
         if before != scored:
             changed = sorted(k for k in set(before) | set(scored) if before.get(k) != scored.get(k))

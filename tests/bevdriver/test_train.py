@@ -241,3 +241,14 @@ def test_the_safety_heads_are_fitted_alone_and_the_agent_caps_its_speed_with_the
         train_safety(dataclasses.replace(cfg, val_episodes=1), data, base, tmp_path / "bad", progress=False)
     assert safety_main(["--data", str(data), "--init", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")]) == 1
     assert safety_main(["--data", str(data), "--init", str(base), "--out", str(tmp_path / "x"), "--occupied-p", "2"]) == 1
+
+
+def test_a_torn_last_log_line_is_dropped_and_a_broken_one_named():
+    from bevdriver.train import _log_step
+
+    assert _log_step('{"step": 7, "loss": 1.0}', 3, last=False) == 7
+    assert _log_step('{"step": 8, "lo', 4, last=True) == float("inf")  # torn by the kill: dropped
+    with pytest.raises(ValueError, match="line 4: not JSON"):
+        _log_step('{"step": 8, "lo', 4, last=False)
+    with pytest.raises(ValueError, match="line 2: expected"):
+        _log_step('{"loss": 1.0}', 2, last=False)

@@ -45,6 +45,18 @@ def files(tmp_path_factory):
     (d / "binary.jsonl.gz").write_bytes(bytes(range(256)))
     (d / "nosteps.jsonl").write_text('{"header": {"route_id": "r"}, "meta": {}}\n')
     (d / "fake.rrd").write_bytes(b"RRF2")
+    header = {"route_id": "r", "town": "Town01", "tier": "tiny", "rep": 0, "seed": 1, "dt_s": 0.1,
+              "waypoints": [[0, 0], [1, 0]], "route_edges": ["a"]}
+    step = {"step": 1, "x_m": 0.0, "y_m": 0.0, "speed_mps": 0.0, "edge_id": "a", "on_road": True}
+    for name, h, st in (("badtype", header, {**step, "instruction": 5}), ("nanpos", header, {**step, "x_m": float("nan")}),
+                        ("zerodt", {**header, "dt_s": 0}, step), ("extrakey", {**header, "colour": 1}, step),
+                        ("badend", header, {"end": [1]})):
+        (d / f"{name}.jsonl").write_text(json.dumps({"header": h, "meta": {}}) + "\n" + json.dumps(st) + "\n")
+    for name, results, config in (("badrow", "{}\n", None), ("badconfig", "", "[]")):
+        (d / name).mkdir()
+        (d / name / "results.jsonl").write_text(results)
+        if config is not None:
+            (d / name / "config.json").write_text(config)
     return d
 
 
@@ -127,6 +139,13 @@ CASES = [
     (["video", "{d}/binary.jsonl.gz"], 1, "gzip"),
     (["video", "{d}/nosteps.jsonl"], 1, "not an episode log"),
     (["video", "{d}/fake.rrd"], 1, "Failed to read RRD"),
+    (["video", "{d}/badtype.jsonl"], 1, "line 2: field 'instruction': expected str"),
+    (["video", "{d}/nanpos.jsonl"], 1, "line 2: field 'x_m': expected float"),
+    (["video", "{d}/zerodt.jsonl"], 1, "'dt_s' > 0"),
+    (["video", "{d}/extrakey.jsonl"], 1, "unknown field 'colour'"),
+    (["video", "{d}/badend.jsonl"], 1, "line 2: expected a step object or an end object"),
+    (["rescore", "{d}/badrow"], 1, "results.jsonl: line 1: expected a result row"),
+    (["run", "--out", "{d}/badconfig", "--towns", "Town01"], 1, "config.json: expected a JSON object"),
     # rescore
     (["rescore", "{d}/absent"], 2, "no such folder"),
     (["rescore", "{d}/rundir"], 2, "no results.jsonl"),

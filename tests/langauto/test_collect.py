@@ -106,3 +106,23 @@ def test_an_interrupted_collection_resumes(dataset, tmp_path):
     assert (copy / routes[0].id / "episode.json").stat().st_mtime_ns == before  # the finished one is kept
     again = collect_route(routes[0], copy, CollectConfig(max_frames=160))
     assert again["frames"] == json.loads((root / routes[0].id / "episode.json").read_text())["frames"]
+
+
+def test_a_broken_episode_record_is_named(tmp_path):
+    from langauto.collect import write_index
+
+    for content in ("[]", "{}", '{"route_id": 5, "frames": 1}'):
+        (tmp_path / "r").mkdir(exist_ok=True)
+        (tmp_path / "r" / "episode.json").write_text(content)
+        with pytest.raises(ValueError, match=r"r/episode.json: expected"):
+            write_index(tmp_path)
+
+
+def test_a_collection_of_another_recorder_format_is_not_resumed(dataset, tmp_path):
+    root, routes = dataset
+    copy = tmp_path / "ds"
+    shutil.copytree(root, copy)
+    ep = copy / routes[0].id / "episode.json"
+    ep.write_text(json.dumps({**json.loads(ep.read_text()), "format": 1}))
+    with pytest.raises(ValueError, match="another recorder format"):
+        collect(routes, copy, CollectConfig(max_frames=160), workers=1, progress=False)

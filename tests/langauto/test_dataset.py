@@ -99,6 +99,14 @@ def test_labels_round_trip(tmp_path):
     assert np.load(folder / D.LIDAR_SEMANTIC_FILE).dtype == np.uint8
 
 
+def test_a_waypoint_is_a_target_only_where_driven():
+    assert D.waypoint_valid({}).tolist() == [True] * 5  # datasets before format 2
+    assert D.waypoint_valid({"future_known": 12}).tolist() == [True, True, False, False, False]
+    assert D.waypoint_valid({"future_known": 0}).tolist() == [False] * 5
+    with pytest.raises(ValueError, match="future_known"):
+        D.waypoint_valid({"future_known": "12"})
+
+
 def test_waypoint_targets_pick_half_second_steps():
     future = [(0.1 * (k + 1) * 10, -0.5) for k in range(50)]  # k + 1 frames later: x = k + 1 m
     wp = D.waypoint_targets(future)
