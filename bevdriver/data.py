@@ -137,7 +137,7 @@ class ClipDataset(Dataset):
                 meas = D.read_measurements(folder)
                 speed[j] = meas["speed"]
                 waypoints[j] = torch.from_numpy(D.waypoint_targets(meas["future_waypoints"]))
-                waypoint_valid[j] = torch.from_numpy(D.waypoint_valid(meas))  # driven by the expert's own controls
+                waypoint_valid[j] = torch.from_numpy(D.waypoint_valid(meas))  # the positions really driven
                 brake[j] = int(meas["should_brake"])
         completed = torch.zeros(t, dtype=torch.long)  # (T,)
         if clip.get("completed", True):  # not when the clip was cut by the 20 s cap or the episode's end
