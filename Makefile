@@ -32,6 +32,7 @@ PIPE_STEPS ?= 3500
 ROAD_WEIGHT ?= 0
 LATERAL_LOSS ?= l1
 WAYPOINT_PRIOR ?= none
+WAYPOINT_TARGET ?= driven
 TUNE_STEPS ?= 0
 MAX_SPEED ?= 0
 BRAKE_WEIGHT ?= 0
@@ -45,15 +46,15 @@ train-tiny: install
 		--batch-size 16 --threads 2 --workers 0 --llm-path $(TINY_DATA)/llm --road-weight $(ROAD_WEIGHT) --quiet
 	$(BIN)/bevdriver train --data $(TINY_DATA)/train --init $(TINY_DATA)/encoder/checkpoint --out $(TINY_DATA)/pipeline \
 		--steps $(PIPE_STEPS) --batch-size 8 --history 16 --threads 2 --workers 0 --lateral-loss $(LATERAL_LOSS) \
-		--waypoint-prior $(WAYPOINT_PRIOR) --max-speed-mps $(MAX_SPEED) --brake-weight $(BRAKE_WEIGHT) --quiet
+		--waypoint-prior $(WAYPOINT_PRIOR) --waypoint-target $(WAYPOINT_TARGET) --max-speed-mps $(MAX_SPEED) --brake-weight $(BRAKE_WEIGHT) --quiet
 	test $(TUNE_STEPS) -eq 0 || $(BIN)/bevdriver train --data $(TINY_DATA)/train --init $(TINY_DATA)/pipeline/checkpoint \
 		--out $(TINY_DATA)/tune --steps $(TUNE_STEPS) --batch-size 8 --history 16 --threads 2 --workers 0 \
-		--lateral-loss l2 --longitudinal-loss l2 --waypoint-prior $(WAYPOINT_PRIOR) --warmup-steps 50 --max-speed-mps $(MAX_SPEED) \
+		--lateral-loss l2 --longitudinal-loss l2 --waypoint-prior $(WAYPOINT_PRIOR) --waypoint-target $(WAYPOINT_TARGET) --warmup-steps 50 --max-speed-mps $(MAX_SPEED) \
 		--brake-weight $(BRAKE_WEIGHT) --quiet
 	test $(SAFETY) -eq 0 || $(BIN)/bevdriver train-safety --data $(TINY_DATA)/train --init $(TINY_DATA)/$(LAST_STAGE)/checkpoint \
 		--out $(TINY_DATA)/safety --cache $(TINY_DATA)/pipeline/features --threads 2 --no-lights --occupied-p $(OCCUPIED_P) --quiet
 	$(BIN)/python -m bevdriver.publish $(TINY_DATA) bevdriver/checkpoints/tiny \
-		"make train-tiny TINY_TOWNS='$(TINY_TOWNS)' TINY_DATA=$(TINY_DATA) ENC_STEPS=$(ENC_STEPS) PIPE_STEPS=$(PIPE_STEPS) ROAD_WEIGHT=$(ROAD_WEIGHT) LATERAL_LOSS=$(LATERAL_LOSS) WAYPOINT_PRIOR=$(WAYPOINT_PRIOR) TUNE_STEPS=$(TUNE_STEPS) MAX_SPEED=$(MAX_SPEED) BRAKE_WEIGHT=$(BRAKE_WEIGHT) SAFETY=$(SAFETY) OCCUPIED_P=$(OCCUPIED_P)" \
+		"make train-tiny TINY_TOWNS='$(TINY_TOWNS)' TINY_DATA=$(TINY_DATA) ENC_STEPS=$(ENC_STEPS) PIPE_STEPS=$(PIPE_STEPS) ROAD_WEIGHT=$(ROAD_WEIGHT) LATERAL_LOSS=$(LATERAL_LOSS) WAYPOINT_PRIOR=$(WAYPOINT_PRIOR) WAYPOINT_TARGET=$(WAYPOINT_TARGET) TUNE_STEPS=$(TUNE_STEPS) MAX_SPEED=$(MAX_SPEED) BRAKE_WEIGHT=$(BRAKE_WEIGHT) SAFETY=$(SAFETY) OCCUPIED_P=$(OCCUPIED_P)" \
 		$(if $(filter 0,$(SAFETY)),$(LAST_STAGE),safety)
 
 clean:

@@ -56,11 +56,14 @@ def _main(argv: list[str]) -> int:
     ev.add_argument("--data", required=True, help="a dataset folder (the validation split)")
     ev.add_argument("--history", type=positive_int(40), default=16, help="frames per window (1-40)")
     ev.add_argument("--max-windows", type=positive_int(10**9), help="evaluate only this many windows")
+    ev.add_argument("--waypoint-target", choices=("driven", "route"), default="driven",
+                    help="errors against the driven positions (LMDrive's) or the centreline ones (recorder format 3)")
     ev.add_argument("--out", type=out_file(".json"), help="also write the figures as JSON here")
     a = p.parse_args(argv)
     from bevdriver.evaluate import eval_open_loop, write_report
 
-    result = eval_open_loop(a.checkpoint, a.data, a.history, max_windows=a.max_windows)
+    result = eval_open_loop(a.checkpoint, a.data, a.history, max_windows=a.max_windows,
+                            waypoint_target=a.waypoint_target)
     print(json.dumps(result, indent=1))
     if a.out:
         write_report(result, Path(a.out))

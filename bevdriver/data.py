@@ -100,10 +100,10 @@ def _episodes(root: Path) -> list[Path]:
 
 class ClipDataset(Dataset):
     def __init__(self, root: str | Path, history: int = 40, lidar_points: int = 4096, include_misleading: bool = True,
-                 pad: bool = True):
+                 pad: bool = True, waypoint_target: str = "driven"):
         if history < 1 or lidar_points < 1:
             raise ValueError(f"history and lidar_points: expected >= 1, got {history}, {lidar_points}")
-        self.root = Path(root)
+        self.root, self.waypoint_target = Path(root), D.checked_target(waypoint_target)
         self.history, self.lidar_points, self.pad = history, lidar_points, pad
         self.items: list[tuple[Path, dict]] = []
         for ep_dir in _episodes(self.root):
@@ -136,8 +136,8 @@ class ClipDataset(Dataset):
                     out[k][j] = v
                 meas = D.read_measurements(folder)
                 speed[j] = meas["speed"]
-                waypoints[j] = torch.from_numpy(D.waypoint_targets(meas["future_waypoints"]))
-                waypoint_valid[j] = torch.from_numpy(D.waypoint_valid(meas))  # the positions really driven
+                wp, ok = D.frame_waypoints(meas, self.waypoint_target)  # (5, 2), (5,): ok where really driven
+                waypoints[j], waypoint_valid[j] = torch.from_numpy(wp), torch.from_numpy(ok)
                 brake[j] = int(meas["should_brake"])
         completed = torch.zeros(t, dtype=torch.long)  # (T,)
         if clip.get("completed", True):  # not when the clip was cut by the 20 s cap or the episode's end

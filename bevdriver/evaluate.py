@@ -19,14 +19,15 @@ import torch
 
 @torch.no_grad()
 def eval_open_loop(checkpoint: str | Path, data: str | Path, history: int = 16, stride: int = 8,
-                   batch_size: int = 8, max_windows: int | None = None, threads: int = 2) -> dict:
+                   batch_size: int = 8, max_windows: int | None = None, threads: int = 2,
+                   waypoint_target: str = "driven") -> dict:
     from bevdriver.checkpoint import load_checkpoint
     from bevdriver.train import WindowDataset, _collate
     from langauto.control import PIDConfig
 
     torch.set_num_threads(threads)
     model, meta = load_checkpoint(checkpoint)
-    ds = WindowDataset(Path(data), history, stride, int(meta.get("lidar_points", 4096)))
+    ds = WindowDataset(Path(data), history, stride, int(meta.get("lidar_points", 4096)), waypoint_target=waypoint_target)
     n = len(ds) if max_windows is None else min(len(ds), max_windows)
     if n == 0:
         raise ValueError(f"{data}: no evaluation windows")
@@ -63,7 +64,8 @@ def eval_open_loop(checkpoint: str | Path, data: str | Path, history: int = 16, 
         "brake_frames": brake["frames"]}
     return {**flag, "windows": n, "frames": frames, "ade_m": ade / max(counted, 1), "fde_m": fde / max(counted, 1),
             "completion_accuracy": correct / max(frames, 1), "completion_recall": pos_hit / max(pos, 1),
-            "completion_positives": pos, "checkpoint": str(checkpoint), "data": str(data)}
+            "completion_positives": pos, "checkpoint": str(checkpoint), "data": str(data),
+            "waypoint_target": waypoint_target}
 
 
 def write_report(result: dict, path: Path) -> None:

@@ -53,6 +53,8 @@ class TrainConfig:
     lateral_loss: str = "l1"  # l1 (the paper's L1 on both coordinates) | l2: the lateral error squared
     longitudinal_loss: str = "l1"  # l1 (the paper's) | l2: the longitudinal error squared
     llm_train: str = "lora"  # lora: the LoRA adapters only (the paper's) | full: every LLM weight (a small LLM)
+    waypoint_target: str = "driven"  # stages 2-3: driven (the expert's future positions, LMDrive's) | route: moved
+    #   onto the route's centreline (recorder format 3), pointing back to the lane's centre from wherever the car is
     waypoint_prior: str = "none"  # stages 2-3: none | speed: the GRU head learns the change from driving on at the current speed
     max_speed_mps: float = 0.0  # stages 2-3: the checkpoint's controller caps its desired speed here (0: --init's cap, if any)
     brake_weight: float = 0.0  # stages 2-3: > 0 adds the brake flag (not the paper's): CE on the expert's brake x this
@@ -86,8 +88,15 @@ class TrainConfig:
         for name in ("max_speed_mps", "road_weight", "brake_weight"):  # checked here, not when the checkpoint is written at the end
             if not math.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0, got {getattr(self, name)}")
+        for name in ("lr", "min_lr", "warmup_lr", "encoder_lr", "backbone_lr", "grad_clip"):
+            if not math.isfinite(getattr(self, name)) or getattr(self, name) <= 0:
+                raise ValueError(f"{name}: expected a finite value > 0, got {getattr(self, name)}")
+        for name in ("weight_decay", "encoder_weight_decay"):
+            if not math.isfinite(getattr(self, name)) or getattr(self, name) < 0:
+                raise ValueError(f"{name}: expected a finite value >= 0, got {getattr(self, name)}")
         for name, choices in (("lateral_loss", ("l1", "l2")), ("longitudinal_loss", ("l1", "l2")),
-                              ("waypoint_prior", ("none", "speed")), ("llm_train", ("lora", "full")),
+                              ("waypoint_prior", ("none", "speed")), ("waypoint_target", D.WAYPOINT_TARGETS),
+                              ("llm_train", ("lora", "full")),
                               ("qformer", ("query", "all"))):
             if getattr(self, name) not in choices:
                 raise ValueError(f"{name}: expected {' or '.join(choices)}, got {getattr(self, name)!r}")
@@ -110,11 +119,13 @@ class WindowDataset(Dataset):
     (``features``: episode folder name -> (frames, S, d) float16 tensor and the frame steps) or,
     without, as sensor inputs."""
 
-    def __init__(self, root: Path, history: int, stride: int, lidar_points: int, features: dict | None = None):
+    def __init__(self, root: Path, history: int, stride: int, lidar_points: int, features: dict | None = None,
+                 waypoint_target: str = "driven"):
         from bevdriver import data as BD
 
         self.BD, self.D = BD, D
         self.history, self.lidar_points, self.features = history, lidar_points, features
+        self.waypoint_target = D.checked_target(waypoint_target)
         self.items: list[tuple[Path, dict, int]] = []
         for ep_dir in BD._episodes(Path(root)):
             for clip in D.read_clips(ep_dir):
@@ -178,8 +189,8 @@ class WindowDataset(Dataset):
                 out.setdefault(k, torch.zeros((self.history, *v.shape), dtype=v.dtype))[j] = v
         meas = D.read_measurements(folder)
         speed[j] = meas["speed"]
-        waypoints[j] = torch.from_numpy(D.waypoint_targets(meas["future_waypoints"]))
-        wp_valid[j] = torch.from_numpy(D.waypoint_valid(meas))
+        wp, ok = D.frame_waypoints(meas, self.waypoint_target)  # (5, 2), (5,)
+        waypoints[j], wp_valid[j] = torch.from_numpy(wp), torch.from_numpy(ok)
         brake[j] = int(meas["should_brake"])
 
 
@@ -430,9 +441,10 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
         dataset = FrameDataset(data, cfg.lidar_points)
     elif cfg.stage == "pipeline":
         feats = cache_features(model, data, out / "features", cfg.lidar_points, progress)
-        dataset = WindowDataset(data, cfg.history, cfg.clip_stride, cfg.lidar_points, feats)
+        dataset = WindowDataset(data, cfg.history, cfg.clip_stride, cfg.lidar_points, feats, cfg.waypoint_target)
     else:
-        dataset = WindowDataset(data, cfg.history, cfg.clip_stride, cfg.lidar_points)
+        dataset = WindowDataset(data, cfg.history, cfg.clip_stride, cfg.lidar_points,
+                                waypoint_target=cfg.waypoint_target)
     pool = list(range(len(dataset))) if cfg.stage == "encoder" else pool_of(dataset.kinds(), cfg)
     if len(pool) < cfg.batch_size:
         raise ValueError(f"{data}: {len(pool)} training samples, fewer than one batch of {cfg.batch_size}")

@@ -196,6 +196,22 @@ def check_agent_importable(name: str) -> None:
         raise UsageError(f"langauto run: argument --agent: cannot import {module}{hint}: {last}")
 
 
+def check_agent_starts(cfg) -> None:
+    """Start ``cfg``'s agent once with its options (through the process boundary, as a route would) and
+    close it, so an agent that cannot start (an unknown option, a broken checkpoint) fails the command
+    with one error instead of every route; UsageError otherwise."""
+    from langauto.agents.process import AgentFailure, start_agent
+
+    try:
+        start_agent(cfg.agent, cfg.agent_options, cfg.agent_step_timeout_s, cfg.agent_first_step_timeout_s).close()
+    except AgentFailure as exc:
+        raise UsageError(f"langauto run: the agent {cfg.agent!r} does not start: "
+                         f"{(exc.detail.strip().splitlines() or ['(no message)'])[0]}") from None  # not its traceback
+    except Exception as exc:  # one of ours, built in this process
+        raise UsageError(f"langauto run: the agent {cfg.agent!r} does not start: {type(exc).__name__}: "
+                         f"{_one_line(exc)}") from None
+
+
 def _one_line(text: str) -> str:
     lines = [ln.strip() for ln in str(text).splitlines() if ln.strip()]
     if any(ln.startswith("Original Traceback") for ln in lines):  # torch's DataLoader re-raises a worker's error
@@ -447,6 +463,7 @@ def _run(args) -> int:
                     agent_step_timeout_s=args.agent_step_timeout_s,
                     agent_first_step_timeout_s=args.agent_first_step_timeout_s, episode_logs=args.episode_logs,
                     route_seed=args.route_seed, video_dir=str(Path(args.out) / "videos") if args.video else "")
+    check_agent_starts(cfg)  # before any route runs
     rows = run_benchmark(routes, cfg, Path(args.out), workers=args.workers, progress=not args.quiet,
                          backend=args.backend, address=args.address)
     paths = write_reports(rows, Path(args.out), f"LangAuto-SUMO: {args.agent}, {', '.join(args.tier)}")

@@ -17,8 +17,14 @@ the contract the training datasets and the agents read through)::
 command, steer, throttle, brake, weather_id, is_junction, is_vehicle_present, ...). Each frame also
 has ``future_waypoints``: the ego's next 50 positions (0.1 s ... 5.0 s later) in THAT frame's ego
 frame (x forward, y left, m), ``future_known``: how many of them were driven (at the episode's end
-the last position is repeated), and ``light_state``: the renderer's light label (red, yellow,
-green, off or none). The expert drives with small steering disturbances (so the data shows
+the last position is repeated), ``light_state``: the renderer's light label (red, yellow,
+green, off or none), and the route's centreline beside them: ``route_s_m`` (the frame's position
+projected on the route's centreline, arc length m), ``route_offset_m`` (its signed distance from
+it, m, left positive), ``route_heading_rad`` (its heading less the centreline's, left positive) and
+``route_waypoints``: each of the 50 future positions moved onto the
+centreline at its own arc length (same frame and layout as ``future_waypoints``: where the expert
+plans to be, without the disturbances' and the controller's lateral error). The expert drives
+with small steering disturbances (``disturbed`` on the frames they are applied to: the data shows
 recoveries); the recorded controls are the expert's own. An interrupted collection resumes:
 finished episodes are kept, a half-written one is redone.
 """
@@ -47,7 +53,8 @@ from sumo_scenarios.ego import Control
 from sumo_scenarios.sensors.labels import to_ego
 from sumo_scenarios.weather import weather_id
 
-FORMAT = 2  # episode.json's "format": 2 adds future_known and light_state to measurements.json
+FORMAT = 3  # episode.json's "format": 2 adds future_known and light_state to measurements.json, 3 route_s_m,
+#   route_offset_m, route_heading_rad, route_waypoints and disturbed
 FUTURE = D.FUTURE_STEPS  # future positions per frame (5 s at 10 Hz)
 
 
@@ -150,6 +157,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
         shown_log, passed, disturb_until, disturb = [], 0, -1, 0.0
         next_disturb = int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S)
         n_frames, stopped = 0, 0
+        path, route_s = world.route_path, route.start_s_m
         for step in range(cfg.max_frames):
             progress = float(wp_s[min(passed, len(wp_s) - 1)])
             shown = instructor.step(step, progress, st)
@@ -163,16 +171,18 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
                 next_disturb = step + int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S)
             applied = dataclasses.replace(intended, steer=intended.steer + disturb) if step < disturb_until else intended
             meas = _measurements(st, applied, intended, route, progress, frame, expert.cruise_mps)
+            meas["disturbed"] = applied is not intended
+            route_s = on_route(meas, path.xy, path.s_m, route_s)
             pending.append((step, frame, meas, _actors(st, world.signal_states())))
             st = world.step(applied)
             passed = passed_waypoints(waypoints, np.array([st.ego.x_m, st.ego.y_m]), passed)
-            _flush(pending, ep_dir, cfg, final=False)
+            _flush(pending, ep_dir, path, final=False)
             n_frames += 1
             stopped = stopped + 1 if st.ego.speed_mps < 0.1 else 0
             if passed >= len(waypoints) - 2 or stopped * DT_S > cfg.max_stopped_s or deviated(
                     waypoints, passed, np.array([st.ego.x_m, st.ego.y_m])):
                 break
-        _flush(pending, ep_dir, cfg, final=True)
+        _flush(pending, ep_dir, path, final=True)
     clips = _clips(instructor, shown_log, cfg, route_done=passed >= len(waypoints) - 2)
     (ep_dir / "clips.json").write_text(json.dumps(clips, indent=1))
     summary = {"route_id": route.id, "town": route.town, "weather": route.weather, "split": split,
@@ -182,12 +192,56 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
     return summary
 
 
-def _flush(pending: list, ep_dir: Path, cfg: CollectConfig, final: bool) -> None:
+def _flush(pending: list, ep_dir: Path, path, final: bool) -> None:
     """Write every pending frame whose 50 future positions are known (all of them at the end)."""
     while pending and (final or len(pending) > FUTURE):
         step, frame, meas, actors = pending.pop(0)
-        meas["future_waypoints"], meas["future_known"] = future_positions(meas, [m for _s, _f, m, _a in pending])
+        later = [m for _s, _f, m, _a in pending]
+        meas["future_waypoints"], meas["future_known"] = future_positions(meas, later)
+        meas["route_waypoints"] = route_positions(meas, later, path.xy, path.s_m)
         write_frame_record(D.frame_dir(ep_dir, step), frame, meas, actors)
+
+
+def on_route(meas: dict, path_xy: np.ndarray, path_s_m: np.ndarray, last_s_m: float) -> float:
+    """Project a frame's position (``x``, ``y``) on the route's centreline; sets ``route_s_m``,
+    ``route_offset_m`` (left of the centreline positive) and ``route_heading_rad`` (the heading
+    ``theta`` less the centreline's there, turned left positive) in ``meas``; returns the arc length.
+
+    Only the centreline from 5 m behind to 20 m ahead of ``last_s_m`` (the previous frame's) is
+    searched, so a path that passes near itself (a loop, a return leg) is not jumped onto.
+    ``path_xy`` (N, 2) world m, ``path_s_m`` (N,) its arc length.
+    """
+    lo = min(max(int(np.searchsorted(path_s_m, last_s_m - 5.0)) - 1, 0), len(path_s_m) - 2)
+    hi = min(int(np.searchsorted(path_s_m, last_s_m + 20.0)) + 1, len(path_s_m) - 1)
+    a, b = path_xy[lo:hi], path_xy[lo + 1:hi + 1]  # (M, 2) segment starts and ends
+    p = np.array([meas["x"], meas["y"]])
+    d = b - a  # (M, 2)
+    seg2 = np.maximum((d * d).sum(1), 1e-12)  # (M,)
+    u = np.clip(((p - a) * d).sum(1) / seg2, 0.0, 1.0)  # (M,) where on each segment the nearest point lies
+    near = a + u[:, None] * d  # (M, 2)
+    k = int(np.argmin(((p - near) ** 2).sum(1)))
+    s = float(path_s_m[lo + k] + u[k] * (path_s_m[lo + k + 1] - path_s_m[lo + k]))
+    side = float(d[k, 0] * (p[1] - a[k, 1]) - d[k, 1] * (p[0] - a[k, 0]))  # > 0: left of the direction of travel
+    meas["route_s_m"] = s
+    meas["route_offset_m"] = math.copysign(float(np.hypot(*(p - near[k]))), side)
+    heading = meas["theta"] - math.atan2(d[k, 1], d[k, 0])
+    meas["route_heading_rad"] = math.atan2(math.sin(heading), math.cos(heading))  # (-pi, pi], left of the lane +
+    return s
+
+
+def route_positions(meas: dict, later: list[dict], path_xy: np.ndarray, path_s_m: np.ndarray
+                    ) -> list[tuple[float, float]]:
+    """The next 50 positions after a frame moved onto the route's centreline, in the frame's ego frame.
+
+    Entry k is the centreline point at the arc length (``route_s_m``) of where the ego is k + 1
+    frames later (past the last known frame, the last one's, as ``future_positions``).
+    """
+    out = []
+    for k in range(FUTURE):
+        s = (later[min(k, len(later) - 1)] if later else meas)["route_s_m"]
+        x, y = float(np.interp(s, path_s_m, path_xy[:, 0])), float(np.interp(s, path_s_m, path_xy[:, 1]))
+        out.append(_to_ego_xy(meas["theta"], x - meas["x"], y - meas["y"]))
+    return out
 
 
 def future_positions(meas: dict, later: list[dict]) -> tuple[list[tuple[float, float]], int]:

@@ -307,8 +307,32 @@ def waypoint_targets(future_positions) -> np.ndarray:
     """
     fut = np.asarray(future_positions, dtype=np.float32)
     if fut.shape != (FUTURE_STEPS, 2):
-        raise ValueError(f"future_waypoints: expected ({FUTURE_STEPS}, 2), got {fut.shape}")
+        raise ValueError(f"waypoints: expected ({FUTURE_STEPS}, 2) future positions, got {fut.shape}")
     return fut[[k - 1 for k in WAYPOINT_STEPS]]
+
+
+WAYPOINT_TARGETS = ("driven", "route")  # the positions the expert drove | moved onto the route's centreline
+
+
+def checked_target(target: str) -> str:
+    """``target`` if it is one of WAYPOINT_TARGETS; ValueError otherwise."""
+    if target not in WAYPOINT_TARGETS:
+        raise ValueError(f"waypoint_target: expected one of {WAYPOINT_TARGETS}, got {target!r}")
+    return target
+
+
+def frame_waypoints(meas: dict, target: str = "driven") -> tuple[np.ndarray, np.ndarray]:
+    """A frame's training waypoints ((5, 2) float32, ego frame) and which are real targets ((5,) bool).
+
+    ``target`` driven: the expert's future positions (``future_waypoints``, LMDrive's target);
+    route: the same positions moved onto the route's centreline (``route_waypoints``, recorder
+    format 3), which point back to the lane's centre from wherever the frame's car is.
+    """
+    key = "future_waypoints" if checked_target(target) == "driven" else "route_waypoints"
+    if key not in meas:
+        raise ValueError(f"field {key!r} missing (recorded before format 3: collect again, or train on the "
+                         "driven waypoints)" if target == "route" else f"field {key!r} missing")
+    return waypoint_targets(meas[key]), waypoint_valid(meas)
 
 
 def waypoint_valid(meas: dict) -> np.ndarray:

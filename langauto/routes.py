@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sumo_scenarios.weather import HELD_OUT, WEATHERS, training_weathers
-from towns import TOWN_NAMES, map_label, resolve_net
+from towns import TOWN_NAMES, BuildError, check_map_ref, map_label, resolve_net
 from towns.netfile import edge_infos, edge_kind, junction_info, plan_route, shortest_path
 
 TIERS = {"tiny": (40.0, 150.0), "short": (150.0, 500.0), "long": (500.0, 1200.0)}
@@ -287,6 +287,8 @@ def load_routes(path: Path) -> list[Route]:
         raise ValueError(f"{path}: not a route file: invalid JSON ({exc})") from None
     except RecursionError:
         raise ValueError(f"{path}: not a route file: JSON nested too deep") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise ValueError(f"{path}: not a route file: {exc}") from None
     if not isinstance(data, list):
         raise ValueError(f"{path}: expected a JSON list of routes, got {type(data).__name__}")
     routes = [Route.from_dict(d, str(path)) for d in data]
@@ -296,6 +298,10 @@ def load_routes(path: Path) -> list[Route]:
             raise ValueError(f"{path}: route {r.id}: tier must be one of {list(TIERS)}")
         if r.weather not in WEATHERS:
             raise ValueError(f"{path}: route {r.id}: unknown weather {r.weather!r}")
+        try:
+            check_map_ref(r.town)  # a town name or an existing map file: checked here, not failed route by route
+        except BuildError as exc:
+            raise ValueError(f"{path}: route {r.id}: town: {exc}") from None
         if r.id in seen:
             raise ValueError(f"{path}: route {r.id}: the id appears twice")
         if not _SAFE_ID.fullmatch(r.id):

@@ -40,6 +40,21 @@ def test_windows_have_per_frame_targets(data):
     assert "[x]" not in item["instruction"] and item["instruction"]
 
 
+def test_windows_take_the_centreline_target_when_asked(data):
+    from langauto import dataset as D
+
+    driven, route = WindowDataset(data, 8, 8, 1024), WindowDataset(data, 8, 8, 1024, waypoint_target="route")
+    ep_dir, _clip, end = route.items[3]
+    a, b = driven[3], route[3]
+    n = int(b["valid"].sum())
+    meas = D.read_measurements(D.frame_dir(ep_dir, end))
+    assert b["waypoints"][n - 1].tolist() == D.waypoint_targets(meas["route_waypoints"]).tolist()
+    assert a["waypoints"][n - 1].tolist() == D.waypoint_targets(meas["future_waypoints"]).tolist()
+    assert torch.equal(a["waypoint_valid"], b["waypoint_valid"]) and torch.equal(a["rgb"], b["rgb"])
+    with pytest.raises(ValueError, match="waypoint_target"):
+        WindowDataset(data, 8, 8, 1024, waypoint_target="lane")
+
+
 def test_windows_cover_every_frame_an_instruction_was_shown(data):
     ds = WindowDataset(data, 8, 8, 1024)
     for ep_dir, clip, end in ds.items:
@@ -179,7 +194,9 @@ def test_train_config_rejects_unknown_keys_and_bad_values():
                 {"llm_train": "some"}, {"turn_repeat": 0}, {"road_weight": -1.0}, {"waypoint_prior": "accel"},
                 {"longitudinal_loss": "huber"}, {"max_speed_mps": -1.0}, {"max_speed_mps": float("nan")},
                 {"road_weight": float("inf")}, {"brake_weight": -0.1}, {"brake_only": True},
-                {"brake_only": True, "brake_weight": 0.5, "stage": "encoder"}):
+                {"brake_only": True, "brake_weight": 0.5, "stage": "encoder"}, {"waypoint_target": "lane"},
+                {"lr": float("inf")}, {"lr": 0.0}, {"encoder_lr": float("nan")}, {"weight_decay": -0.1},
+                {"grad_clip": 0.0}, {"warmup_lr": float("inf")}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             TrainConfig(**bad)
 

@@ -32,6 +32,13 @@ def files(tmp_path_factory):
                                                  "start_s_m": 0, "end_s_m": 10, "weather": "ClearNoon"}]))
     (d / "badid.json").write_text(json.dumps([{"id": "/abs/x", "town": "Town01", "tier": "tiny", "edges": ["a"],
                                                "start_s_m": 0, "end_s_m": 10, "weather": "ClearNoon"}]))
+    (d / "badtown.json").write_text(json.dumps([{"id": "r", "town": "Town99", "tier": "tiny", "edges": ["a"],
+                                                 "start_s_m": 0, "end_s_m": 10, "weather": "ClearNoon"}]))
+    (d / "badck").mkdir()  # a checkpoint whose weights are not a torch file
+    (d / "badck" / "weights.pt").write_text("garbage")
+    from bevdriver.agent import DEFAULT_CHECKPOINT
+    (d / "badck" / "config.json").write_text((DEFAULT_CHECKPOINT / "config.json").read_text())
+    (d / "badck" / "llm").symlink_to(DEFAULT_CHECKPOINT / "llm")
     (d / "a_file").write_text("x")
     (d / "notnet.net.xml").write_text("<routes><vehicle id='v'/></routes>")
     (d / "nolocation.net.xml").write_text("<net><edge id='x'/></net>")
@@ -123,6 +130,13 @@ CASES = [
     (["run", "--out", "{d}/o", "--agent", "tests.langauto.agents_for_tests:NoSuchAgent", "--towns", "Town01"], 2,
      "no class"),
     (["run", "--out", "{d}/o", "--address", "ray://x:1"], 2, "--backend ray"),
+    (["run", "--out", "{d}/o", "--routes", "{d}/badtown.json"], 1, "route r: town: 'Town99' is neither a town"),
+    (["run", "--out", "{d}/o", "--towns", "Town01", "--agent-option", "nosuch=1"], 2,
+     "the agent 'expert' does not start: TypeError"),
+    (["run", "--out", "{d}/o", "--towns", "Town01", "--agent", "bevdriver", "--agent-option", "nosuch=1"], 2,
+     "the agent 'bevdriver' does not start: starting: TypeError"),
+    (["run", "--out", "{d}/o", "--towns", "Town01", "--agent", "bevdriver", "--checkpoint", "{d}/badck"], 2,
+     "badck/weights.pt: not a readable torch file"),
     (["run", "--out", "{d}/o", "--towns", "Town09"], 2, "--towns"),
     (["run", "--out", "{d}/o", "--tier", "huge"], 2, "--tier"),
     (["run", "--out", "{d}/o", "--routes", "{d}/a_file", "--route-seed", "3"], 2, "not both"),

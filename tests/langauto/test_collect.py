@@ -33,10 +33,12 @@ def test_frames_have_every_file_and_the_measurements(dataset):
     meas = json.loads((frame / "measurements.json").read_text())
     for key in ("x", "y", "theta", "speed", "target_speed", "command", "steer", "throttle", "brake", "weather_id",
                 "is_junction", "is_vehicle_present", "is_pedestrian_present", "is_red_light_present",
-                "should_brake", "future_waypoints", "future_known", "light_state"):
+                "should_brake", "future_waypoints", "future_known", "light_state", "route_s_m", "route_offset_m",
+                "route_heading_rad", "route_waypoints", "disturbed"):
         assert key in meas
     assert len(meas["future_waypoints"]) == 50 and meas["future_known"] == 50
-    assert json.loads((root / routes[0].id / "episode.json").read_text())["format"] == 2
+    assert len(meas["route_waypoints"]) == 50
+    assert json.loads((root / routes[0].id / "episode.json").read_text())["format"] == 3
     assert np.load(frame / "lidar.npy").dtype == np.float16
     assert not list((root / routes[0].id / "frames").glob("*.tmp"))
 
@@ -49,6 +51,45 @@ def test_future_waypoints_are_where_the_ego_went(dataset):
     c, s = np.cos(a["theta"]), np.sin(a["theta"])
     dx, dy = b["x"] - a["x"], b["y"] - a["y"]
     assert a["future_waypoints"][9] == pytest.approx((c * dx + s * dy, -s * dx + c * dy), abs=1e-6)
+
+
+def test_route_waypoints_are_the_future_positions_moved_onto_the_centreline(dataset):
+    root, routes = dataset
+    frames = root / routes[0].id / "frames"
+    ms = [json.loads((frames / f"{k:06d}" / "measurements.json").read_text()) for k in range(0, 150)]
+    assert max(abs(m["route_offset_m"]) for m in ms) < 1.5  # the expert keeps to its lane's centre
+    for a in range(0, 100, 7):
+        m = ms[a]
+        c, s = np.cos(m["theta"]), np.sin(m["theta"])
+        for k in (4, 9, 29):
+            b = ms[a + k + 1]  # where the ego is k + 1 frames later, and its own distance from the centreline
+            x, y = m["route_waypoints"][k]
+            wx, wy = m["x"] + c * x - s * y, m["y"] + s * x + c * y  # the route waypoint in the world frame
+            assert np.hypot(wx - b["x"], wy - b["y"]) == pytest.approx(abs(b["route_offset_m"]), abs=1e-3)
+        assert ms[a + 1]["route_s_m"] >= m["route_s_m"] - 1e-6  # progress along the route, never back
+
+
+def test_on_route_projects_with_the_side_and_keeps_to_its_stretch():
+    from langauto.collect import on_route, route_positions
+
+    # a hairpin: 0..20 m east along y = 0, then back west along y = 4 (s 20 .. 44 by the 4 m turn)
+    east = [(float(x), 0.0) for x in range(21)]
+    west = [(float(x), 4.0) for x in range(20, -1, -1)]
+    xy = np.array(east + west)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    m = {"x": 5.0, "y": 0.5, "theta": 0.0}
+    assert on_route(m, xy, s, 4.0) == pytest.approx(5.0) and m["route_offset_m"] == pytest.approx(0.5)  # left: +
+    m = {"x": 5.0, "y": 2.4, "theta": 0.0}  # nearer the return leg, but the search stays by last_s_m
+    assert on_route(m, xy, s, 5.0) == pytest.approx(5.0) and m["route_offset_m"] == pytest.approx(2.4)
+    assert m["route_heading_rad"] == pytest.approx(0.0)
+    m = {"x": 5.0, "y": 3.5, "theta": -np.pi + 0.1}  # on the return leg (west), 0.5 m to its left, turned left
+    assert on_route(m, xy, s, 38.0) == pytest.approx(39.0) and m["route_offset_m"] == pytest.approx(0.5)
+    assert m["route_heading_rad"] == pytest.approx(0.1)
+    m = {"x": 3.0, "y": -0.3, "theta": 0.0}
+    on_route(m, xy, s, 3.0)
+    later = [{"route_s_m": 3.0 + 0.5 * (k + 1)} for k in range(10)]  # 0.5 m per frame, then the episode ends
+    wp = route_positions(m, later, xy, s)
+    assert len(wp) == 50 and wp[0] == pytest.approx((0.5, 0.3)) and wp[49] == pytest.approx((5.0, 0.3))
 
 
 def test_clip_index_has_real_instructions(dataset):

@@ -112,8 +112,22 @@ def test_waypoint_targets_pick_half_second_steps():
     wp = D.waypoint_targets(future)
     assert wp.dtype == np.float32 and wp.shape == (5, 2)
     assert wp[:, 0].tolist() == [5.0, 10.0, 15.0, 20.0, 25.0] and (wp[:, 1] == -0.5).all()
-    with pytest.raises(ValueError, match="future_waypoints"):
+    with pytest.raises(ValueError, match=r"expected \(50, 2\) future positions"):
         D.waypoint_targets(future[:40])
+
+
+def test_frame_waypoints_pick_the_driven_or_the_centreline_target():
+    driven = [(k + 1.0, -0.5) for k in range(50)]
+    route = [(k + 1.0, 0.0) for k in range(50)]
+    meas = {"future_waypoints": driven, "route_waypoints": route, "future_known": 12}
+    wp, ok = D.frame_waypoints(meas)  # driven by default (LMDrive's target)
+    assert (wp[:, 1] == -0.5).all() and ok.tolist() == [True, True, False, False, False]
+    wp, ok = D.frame_waypoints(meas, "route")
+    assert wp[:, 0].tolist() == [5.0, 10.0, 15.0, 20.0, 25.0] and (wp[:, 1] == 0.0).all() and ok.sum() == 2
+    with pytest.raises(ValueError, match="'route_waypoints' missing .*before format 3"):
+        D.frame_waypoints({"future_waypoints": driven}, "route")
+    with pytest.raises(ValueError, match="waypoint_target: expected one of"):
+        D.frame_waypoints(meas, "centre")
 
 
 def test_fixed_points_pad_and_cut_evenly():

@@ -114,4 +114,13 @@ def test_route_files_round_trip_and_reject_bad_entries(tmp_path):
     path.write_text(json.dumps(data))
     with pytest.raises(ValueError, match="unknown weather"):
         load_routes(path)
+    data[0]["weather"] = routes[0].weather
+    for town, message in (("Town99", "Town99' is neither a town"), ("gone.net.xml", "gone.net.xml")):
+        data[0]["town"] = town  # named when the file is read, not failed route by route
+        path.write_text(json.dumps(data))
+        with pytest.raises(ValueError, match=rf"r.json: route {routes[0].id}: town: .*{re.escape(message)}"):
+            load_routes(path)
+    path.write_text('[{"id": "a", "start_s_m": 1' + "0" * 5000 + "}]")
+    with pytest.raises(ValueError, match=r"r.json: not a route file: .*digits"):
+        load_routes(path)
     assert isinstance(routes[0], Route)
