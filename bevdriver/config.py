@@ -75,6 +75,8 @@ class PretrainConfig:
     w_light: float = 0.1
     w_contrastive: float = 0.2
     w_road: float = 0.0  # the BEV road-layout CE (not the paper's: 0 leaves it out)
+    w_lane: float = 0.0  # the car's place in its lane, L1 from the BEV tokens (not the paper's: 0 leaves it out)
+    lane_heading_scale_m: float = 5.0  # the lane target's heading error (rad) counts as this many metres of offset
     use_light_loss: bool = True  # False: the paper's end-to-end ablation trains without it
     focal_alpha: float = 0.9  # the paper's values
     focal_gamma: float = 5.0

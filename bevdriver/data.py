@@ -98,6 +98,14 @@ def _episodes(root: Path) -> list[Path]:
     return [root / ep["route_id"] for ep in episodes]
 
 
+def lane_target(meas: dict) -> torch.Tensor:
+    """(2,) float32: the car's place in its lane (``route_offset_m``, ``route_heading_rad``; recorder
+    format 3), NaN where the frame was recorded without them (the lane loss then refuses the data)."""
+    if "route_offset_m" not in meas or "route_heading_rad" not in meas:
+        return torch.full((2,), float("nan"))
+    return torch.tensor([float(meas["route_offset_m"]), float(meas["route_heading_rad"])])
+
+
 class ClipDataset(Dataset):
     def __init__(self, root: str | Path, history: int = 40, lidar_points: int = 4096, include_misleading: bool = True,
                  pad: bool = True, waypoint_target: str = "driven"):
@@ -181,4 +189,5 @@ class FrameDataset(Dataset):
                 "junction": torch.tensor(int(meas["is_junction"])),
                 "semantic": torch.from_numpy(D.read_semantic(folder, self.semantic_camera)),  # (H, W) uint8
                 "road": road_grid(D.read_birdview(folder)),  # (20, 20) int64 ROAD_CLASSES
+                "lane": lane_target(meas),  # (2,) offset m, heading rad
                 "episode": torch.tensor(e), "frame": torch.tensor(step)}

@@ -18,7 +18,13 @@
   decoding its block, as the detection grid: it makes the BEV tokens say where the lanes and the
   junction are, which no other target does.
 
-Total = 0.3 det + 0.6 seg + 0.1 light + 0.2 contrastive (+ w_road road) (``PretrainConfig``;
+- lane (not the paper's; ``w_lane`` 0 by default): L1 on the car's place in its lane, the
+  recorder's ``route_offset_m`` (m, left +) and ``route_heading_rad`` (x ``lane_heading_scale_m``),
+  read from all the BEV tokens together (each projected to a few features, then an MLP): the road
+  target's 1 m cells in 4 m blocks leave the car's offset from its lane's centre out of the tokens
+  (a probe on them: held-out R² 0.30).
+
+Total = 0.3 det + 0.6 seg + 0.1 light + 0.2 contrastive (+ w_road road + w_lane lane) (``PretrainConfig``;
 ``use_light_loss`` False drops the light term, the paper's end-to-end ablation).
 """
 
@@ -31,6 +37,7 @@ import torch.nn.functional as F
 from bevdriver.config import LIGHT_CLASSES, NUM_SEMANTIC_CLASSES, ROAD_CLASSES, EncoderConfig, PretrainConfig
 
 DET_GRID, DET_CHANNELS = 20, 7
+LANE_FEATURES = 16  # per BEV token, into the lane head
 
 
 class PSPHead(nn.Module):
@@ -63,19 +70,22 @@ class PretrainHeads(nn.Module):
         self.segmentation = PSPHead(front_channels + d, cfg.seg_hidden, NUM_SEMANTIC_CLASSES)
         self.contrast = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, cfg.contrast_dim))
         self.road = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, self.block ** 2 * len(ROAD_CLASSES)))
+        self.lane_in = nn.Linear(d, LANE_FEATURES)
+        self.lane = nn.Sequential(nn.Linear(enc.bev_grid ** 2 * LANE_FEATURES, d), nn.ReLU(), nn.Linear(d, 2))
 
     def forward(self, tokens: torch.Tensor, aux: dict) -> dict:
         """tokens (B, G*G + 2, d) and ``aux`` from ``BEVEncoder(..., return_aux=True)`` ->
         detection (B, 20, 20, 7), light_logits (B, 4), seg_logits (B, 23, h/8, w/8), embedding (B, e),
-        road_logits (B, 4, 20, 20)."""
+        road_logits (B, 4, 20, 20), lane (B, 2) (offset m, heading rad)."""
         g = self.enc.bev_grid
         det = detection_grid(self.detection(tokens[:, :g * g]), g)  # (B, 20, 20, 7)
         s8 = aux["front_s8"]  # (B, C8, h8, w8)
         ctx = F.interpolate(aux["front_tokens"], size=s8.shape[-2:], mode="bilinear", align_corners=False)
         seg = self.segmentation(torch.cat([s8, ctx], dim=1))  # (B, 23, h8, w8)
         road = road_grid_logits(self.road(tokens[:, :g * g]), g)  # (B, 4, 20, 20)
+        lane = self.lane(self.lane_in(tokens[:, :g * g]).flatten(1))  # (B, 2): offset m, heading rad
         return {"detection": det, "light_logits": self.light(tokens[:, -2]), "seg_logits": seg,
-                "embedding": self.contrast(tokens[:, -1]), "road_logits": road}
+                "embedding": self.contrast(tokens[:, -1]), "road_logits": road, "lane": lane}
 
 
 def detection_grid(per_token: torch.Tensor, g: int) -> torch.Tensor:
@@ -153,7 +163,7 @@ def temporal_contrastive_loss(emb: torch.Tensor, episode: torch.Tensor, frame: t
 def pretrain_loss(out: dict, targets: dict, cfg: PretrainConfig) -> tuple[torch.Tensor, dict]:
     """targets: detection (B, 20, 20, 7) float, light (B,) long (LIGHT_CLASSES index), seg (B, H, W) long,
     episode (B,) long and frame (B,) long (for the contrastive term), road (B, 20, 20) long (when
-    ``w_road`` > 0). Returns (total, {name: value})."""
+    ``w_road`` > 0), lane (B, 2) float (offset m, heading rad; when ``w_lane`` > 0). Returns (total, {name: value})."""
     parts = {"detection": detection_loss(out["detection"], targets["detection"]),
              "segmentation": segmentation_loss(out["seg_logits"], targets["seg"], cfg.focal_alpha, cfg.focal_gamma),
              "contrastive": temporal_contrastive_loss(out["embedding"], targets["episode"], targets["frame"],
@@ -167,6 +177,10 @@ def pretrain_loss(out: dict, targets: dict, cfg: PretrainConfig) -> tuple[torch.
     if cfg.w_road > 0:
         parts["road"] = F.cross_entropy(out["road_logits"], targets["road"].long())  # (B, 4, 20, 20) vs (B, 20, 20)
         total = total + cfg.w_road * parts["road"]
+    if cfg.w_lane > 0:
+        scale = torch.tensor([1.0, cfg.lane_heading_scale_m])  # (2,) heading rad -> metres of offset
+        parts["lane"] = ((out["lane"] - targets["lane"]).abs() * scale).mean()  # (B, 2) vs (B, 2)
+        total = total + cfg.w_lane * parts["lane"]
     return total, {k: float(v.detach()) for k, v in parts.items()}
 
 

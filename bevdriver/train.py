@@ -50,6 +50,7 @@ class TrainConfig:
     lidar_points: int = 4096
     qformer: str = "query"  # query: the Q-Former's query side trained, MiniLM's text side kept | all
     road_weight: float = 0.0  # stage 1 from a preset: the weight of the BEV road-layout loss (0: the paper's four)
+    lane_weight: float = 0.0  # stage 1: the weight of the lane-place loss (0: --init's, if any, else none; recorder format 3)
     lateral_loss: str = "l1"  # l1 (the paper's L1 on both coordinates) | l2: the lateral error squared
     longitudinal_loss: str = "l1"  # l1 (the paper's) | l2: the longitudinal error squared
     llm_train: str = "lora"  # lora: the LoRA adapters only (the paper's) | full: every LLM weight (a small LLM)
@@ -85,7 +86,7 @@ class TrainConfig:
                      "threads", "turn_repeat", "end_repeat", "still_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
-        for name in ("max_speed_mps", "road_weight", "brake_weight"):  # checked here, not when the checkpoint is written at the end
+        for name in ("max_speed_mps", "road_weight", "lane_weight", "brake_weight"):  # checked here, not when the checkpoint is written at the end
             if not math.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0, got {getattr(self, name)}")
         for name in ("lr", "min_lr", "warmup_lr", "encoder_lr", "backbone_lr", "grad_clip"):
@@ -348,6 +349,8 @@ def build(cfg: TrainConfig, init: str | None):
         if cfg.road_weight:
             mcfg = dataclasses.replace(mcfg, pretrain=dataclasses.replace(mcfg.pretrain, w_road=cfg.road_weight))
         model = BEVDriver(mcfg)
+    if cfg.lane_weight:  # from a preset or --init: the lane head is a pre-training head, built afresh below
+        model.cfg = dataclasses.replace(model.cfg, pretrain=dataclasses.replace(model.cfg.pretrain, w_lane=cfg.lane_weight))
     if cfg.stage != "encoder" and cfg.waypoint_prior == "speed" and not model.cfg.heads.speed_prior:
         # the head (untrained after stage 1) is switched over here; the checkpoint's config keeps it
         model.cfg = dataclasses.replace(model.cfg, heads=dataclasses.replace(model.cfg.heads, speed_prior=True))
@@ -387,7 +390,11 @@ def loss_of(cfg: TrainConfig, model, heads, batch: dict) -> tuple[torch.Tensor, 
         tokens, aux = model.encoder(batch["rgb"], batch["lidar"], return_aux=True)  # (B, S, d)
         out = heads(tokens, aux)
         targets = {"detection": batch["detection"], "light": batch["light_state"], "road": batch["road"],
-                   "seg": batch["semantic"].long(), "episode": batch["episode"], "frame": batch["frame"]}
+                   "seg": batch["semantic"].long(), "episode": batch["episode"], "frame": batch["frame"],
+                   "lane": batch["lane"]}
+        if model.cfg.pretrain.w_lane > 0 and torch.isnan(batch["lane"]).any():
+            raise ValueError("lane_weight: the dataset has no route_offset_m / route_heading_rad (recorded before "
+                             "format 3): collect it again, or train without the lane loss")
         return pretrain_loss(out, targets, model.cfg.pretrain)
     valid = batch["valid"]
     if "bev" in batch:

@@ -522,7 +522,9 @@ def _collect(args) -> int:
                                  not args.no_holdout)
     if not routes:
         raise UsageError("langauto collect: no routes selected (Town05 is held out of training: --no-holdout)")
-    cfg = CollectConfig(rig=args.rig, max_frames=args.max_frames)
+    cfg = CollectConfig(rig=args.rig, max_frames=args.max_frames, disturb_every_s=args.disturb_every_s,
+                        disturb_s=args.disturb_s, disturb_steer=args.disturb_steer,
+                        disturb_min_fraction=args.disturb_min_fraction)
     episodes = collect(routes, Path(args.out), cfg, workers=args.workers, split=args.split,
                        progress=not args.quiet)
     frames = sum(e["frames"] for e in episodes)
@@ -635,6 +637,12 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--no-holdout", action="store_true", help="let training use Town05")
     co.add_argument("--rig", choices=["default", "lmdrive"], default="default", help="sensor rig")
     co.add_argument("--max-frames", type=positive_int(10**6), default=3000, help="per episode")
+    co.add_argument("--disturb-every-s", type=positive_float(3600.0), default=8.0,
+                    help="the expert's steering disturbances: about this often")
+    co.add_argument("--disturb-s", type=positive_float(60.0), default=0.8, help="... lasting this long")
+    co.add_argument("--disturb-steer", type=nonneg_float(1.0), default=0.12, help="... of this size (0: none)")
+    co.add_argument("--disturb-min-fraction", type=positive_float(1.0), default=1.0,
+                    help="< 1: each disturbance's size drawn from this fraction of --disturb-steer up to it")
     co.add_argument("--workers", type=positive_int(MAX_WORKERS), default=2, help="parallel processes")
     co.add_argument("--quiet", action="store_true")
     co.add_argument("--out", required=True, type=out_dir, help="dataset folder (resumes what is already there)")

@@ -64,6 +64,7 @@ class CollectConfig:
     disturb_every_s: float = 8.0  # a steering disturbance about this often
     disturb_s: float = 0.8  # lasting this long
     disturb_steer: float = 0.12  # of this size (CARLA steer units)
+    disturb_min_fraction: float = 1.0  # < 1: each disturbance's size drawn from this fraction of it up to it
     min_clip_frames: int = 20  # 2 s
     max_clip_frames: int = 200  # 20 s
     misleading_clip_frames: tuple[int, int] = (32, 160)
@@ -168,6 +169,8 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
             if step == next_disturb:
                 disturb_until = step + int(cfg.disturb_s / DT_S)
                 disturb = rng.choice([-1.0, 1.0]) * cfg.disturb_steer
+                if cfg.disturb_min_fraction < 1.0:  # (the default draws nothing more: its collections stay as they were)
+                    disturb *= rng.uniform(cfg.disturb_min_fraction, 1.0)
                 next_disturb = step + int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S)
             applied = dataclasses.replace(intended, steer=intended.steer + disturb) if step < disturb_until else intended
             meas = _measurements(st, applied, intended, route, progress, frame, expert.cruise_mps)

@@ -143,6 +143,33 @@ def test_road_layout_target_and_head():
     assert parts["road"] > 0 and torch.isfinite(total)
 
 
+def test_the_lane_head_reads_every_bev_token_and_its_loss_weighs_the_heading():
+    import dataclasses
+
+    enc = BEVEncoder(TINY.encoder)
+    heads = PretrainHeads(TINY.encoder, TINY.pretrain, enc.front_channels)
+    tokens, aux = enc(torch.randint(0, 256, (2, 4, 3, 120, 160), dtype=torch.uint8), torch.randn(2, 256, 4), return_aux=True)
+    tokens = tokens.detach().requires_grad_(True)
+    out = heads(tokens, aux)
+    assert out["lane"].shape == (2, 2)
+    out["lane"][0].sum().backward()
+    g = TINY.encoder.bev_grid
+    assert (tokens.grad[0, :g * g].abs().sum(-1) > 0).all()  # every BEV token, not the global ones
+    assert (tokens.grad[0, g * g:].abs().sum() == 0) and (tokens.grad[1].abs().sum() == 0)
+    targets = {"detection": torch.zeros(2, 20, 20, 7), "light": torch.tensor([3, 3]), "road": torch.zeros(2, 20, 20),
+               "seg": torch.zeros(2, 120, 160, dtype=torch.long), "episode": torch.tensor([0, 0]),
+               "frame": torch.tensor([0, 30])}
+    fixed = {k: v.detach() for k, v in heads(tokens, aux).items()}
+    assert "lane" not in pretrain_loss(fixed, {**targets, "lane": fixed["lane"]}, TINY.pretrain)[1]  # off by default
+    cfg = dataclasses.replace(TINY.pretrain, w_lane=1.0)
+    assert pretrain_loss(fixed, {**targets, "lane": fixed["lane"]}, cfg)[1]["lane"] == 0.0
+    off = fixed["lane"] + torch.tensor([0.2, 0.0])  # 0.2 m of offset wrong
+    turned = fixed["lane"] + torch.tensor([0.0, 0.04])  # 0.04 rad of heading wrong: 0.2 m at the default scale
+    a = pretrain_loss(fixed, {**targets, "lane": off}, cfg)[1]["lane"]
+    b = pretrain_loss(fixed, {**targets, "lane": turned}, cfg)[1]["lane"]
+    assert a == pytest.approx(0.1, abs=1e-5) and b == pytest.approx(0.1, abs=1e-5)  # mean of the two columns
+
+
 def test_the_detection_loss_is_balanced_so_nothing_anywhere_is_no_minimum():
     """InterFuser's balanced L1: with 2 of 400 cells occupied, predicting "nothing" costs 0.5 (a plain mean
     over the cells would charge 0.005 and keep it there); fitted freely, the grid finds both objects."""

@@ -105,6 +105,23 @@ def test_encoder_stage_with_the_road_layout_loss(data, tmp_path):
     assert all(r["road"] > 0 for r in rows)
 
 
+def test_encoder_stage_with_the_lane_loss_from_init_and_without_its_labels(data, encoder_run, tmp_path):
+    import shutil
+
+    cfg = TrainConfig(stage="encoder", steps=2, save_every=2, lane_weight=1.0, **SMALL)
+    ckpt = train(cfg, data, tmp_path / "a", init=str(encoder_run[1]), progress=False)  # from stage 1's checkpoint
+    rows = [json.loads(x) for x in (tmp_path / "a" / "train_log.jsonl").read_text().splitlines()]
+    assert all(r["lane"] > 0 for r in rows) and load_checkpoint(ckpt)[0].cfg.pretrain.w_lane == 1.0
+    old = tmp_path / "old"  # a collection recorded before format 3: no lane labels
+    shutil.copytree(data, old)
+    for m in old.glob("*/frames/*/measurements.json"):
+        meas = json.loads(m.read_text())
+        meas.pop("route_offset_m"), meas.pop("route_heading_rad")
+        m.write_text(json.dumps(meas))
+    with pytest.raises(ValueError, match="lane_weight: the dataset has no route_offset_m"):
+        train(cfg, old, tmp_path / "b", init=str(encoder_run[1]), progress=False)
+
+
 def test_pipeline_resumes_after_a_kill_to_the_same_weights(data, encoder_run, tmp_path):
     cfg = TrainConfig(stage="pipeline", steps=6, save_every=100, **SMALL)
     whole = train(cfg, data, tmp_path / "a", init=str(encoder_run[1]), progress=False)
@@ -193,7 +210,7 @@ def test_train_config_rejects_unknown_keys_and_bad_values():
     for bad in ({"stage": "nope"}, {"history": 41}, {"batch_size": 0}, {"qformer": "half"}, {"lateral_loss": "l3"},
                 {"llm_train": "some"}, {"turn_repeat": 0}, {"road_weight": -1.0}, {"waypoint_prior": "accel"},
                 {"longitudinal_loss": "huber"}, {"max_speed_mps": -1.0}, {"max_speed_mps": float("nan")},
-                {"road_weight": float("inf")}, {"brake_weight": -0.1}, {"brake_only": True},
+                {"road_weight": float("inf")}, {"lane_weight": -1.0}, {"brake_weight": -0.1}, {"brake_only": True},
                 {"brake_only": True, "brake_weight": 0.5, "stage": "encoder"}, {"waypoint_target": "lane"},
                 {"lr": float("inf")}, {"lr": 0.0}, {"encoder_lr": float("nan")}, {"weight_decay": -0.1},
                 {"grad_clip": 0.0}, {"warmup_lr": float("inf")}):

@@ -106,6 +106,9 @@ CASES = [
     (["routes", "show", "{d}/noedges.json"], 1, "'edges'"),
     (["routes", "show", "{d}/badid.json"], 1, "ids may hold"),
     # run
+    (["collect", "--out", "{d}/c", "--disturb-steer", "-0.1"], 2, "--disturb-steer"),
+    (["collect", "--out", "{d}/c", "--disturb-min-fraction", "0"], 2, "--disturb-min-fraction"),
+    (["collect", "--out", "{d}/c", "--disturb-every-s", "nan"], 2, "finite"),
     (["run", "--out", "{d}/o", "--reps", "0"], 2, "--reps"),
     (["run", "--out", "{d}/o", "--reps", "-1"], 2, "--reps"),
     (["run", "--out", "{d}/o", "--workers", "0"], 2, "--workers"),

@@ -69,6 +69,22 @@ def test_route_waypoints_are_the_future_positions_moved_onto_the_centreline(data
         assert ms[a + 1]["route_s_m"] >= m["route_s_m"] - 1e-6  # progress along the route, never back
 
 
+def test_disturbances_are_flagged_and_their_size_drawn_when_asked(dataset, tmp_path):
+    root, routes = dataset
+
+    def sizes(folder):
+        ms = [json.loads(p.read_text()) for p in sorted((folder / routes[0].id / "frames").glob("*/measurements.json"))]
+        push = [round(m["applied_steer"] - m["steer"], 9) for m in ms]
+        assert all((p != 0) == m["disturbed"] for p, m in zip(push, ms))  # flagged exactly where applied
+        return {abs(p) for p in push if p}
+
+    assert sizes(root) == {0.12}  # the default: one size
+    collect(routes[:1], tmp_path, CollectConfig(max_frames=160, disturb_every_s=2.0, disturb_s=0.5, disturb_steer=0.3,
+                                                disturb_min_fraction=0.3), workers=1, progress=False)
+    drawn = sizes(tmp_path)
+    assert len(drawn) >= 3 and all(0.09 - 1e-9 <= d <= 0.3 + 1e-9 for d in drawn)
+
+
 def test_on_route_projects_with_the_side_and_keeps_to_its_stretch():
     from langauto.collect import on_route, route_positions
 
