@@ -70,22 +70,26 @@ class PretrainHeads(nn.Module):
         self.segmentation = PSPHead(front_channels + d, cfg.seg_hidden, NUM_SEMANTIC_CLASSES)
         self.contrast = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, cfg.contrast_dim))
         self.road = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, self.block ** 2 * len(ROAD_CLASSES)))
-        self.lane_in = nn.Linear(d, LANE_FEATURES)
-        self.lane = nn.Sequential(nn.Linear(enc.bev_grid ** 2 * LANE_FEATURES, d), nn.ReLU(), nn.Linear(d, 2))
+        self.lane_in = self.lane = None  # only where trained (a stage-1 run of before keeps its heads' layout)
+        if cfg.w_lane > 0:
+            self.lane_in = nn.Linear(d, LANE_FEATURES)
+            self.lane = nn.Sequential(nn.Linear(enc.bev_grid ** 2 * LANE_FEATURES, d), nn.ReLU(), nn.Linear(d, 2))
 
     def forward(self, tokens: torch.Tensor, aux: dict) -> dict:
         """tokens (B, G*G + 2, d) and ``aux`` from ``BEVEncoder(..., return_aux=True)`` ->
         detection (B, 20, 20, 7), light_logits (B, 4), seg_logits (B, 23, h/8, w/8), embedding (B, e),
-        road_logits (B, 4, 20, 20), lane (B, 2) (offset m, heading rad)."""
+        road_logits (B, 4, 20, 20), lane (B, 2) (offset m, heading rad; with ``w_lane`` > 0)."""
         g = self.enc.bev_grid
         det = detection_grid(self.detection(tokens[:, :g * g]), g)  # (B, 20, 20, 7)
         s8 = aux["front_s8"]  # (B, C8, h8, w8)
         ctx = F.interpolate(aux["front_tokens"], size=s8.shape[-2:], mode="bilinear", align_corners=False)
         seg = self.segmentation(torch.cat([s8, ctx], dim=1))  # (B, 23, h8, w8)
         road = road_grid_logits(self.road(tokens[:, :g * g]), g)  # (B, 4, 20, 20)
-        lane = self.lane(self.lane_in(tokens[:, :g * g]).flatten(1))  # (B, 2): offset m, heading rad
-        return {"detection": det, "light_logits": self.light(tokens[:, -2]), "seg_logits": seg,
-                "embedding": self.contrast(tokens[:, -1]), "road_logits": road, "lane": lane}
+        out = {"detection": det, "light_logits": self.light(tokens[:, -2]), "seg_logits": seg,
+               "embedding": self.contrast(tokens[:, -1]), "road_logits": road}
+        if self.lane is not None:
+            out["lane"] = self.lane(self.lane_in(tokens[:, :g * g]).flatten(1))  # (B, 2): offset m, heading rad
+        return out
 
 
 def detection_grid(per_token: torch.Tensor, g: int) -> torch.Tensor:
@@ -178,7 +182,7 @@ def pretrain_loss(out: dict, targets: dict, cfg: PretrainConfig) -> tuple[torch.
         parts["road"] = F.cross_entropy(out["road_logits"], targets["road"].long())  # (B, 4, 20, 20) vs (B, 20, 20)
         total = total + cfg.w_road * parts["road"]
     if cfg.w_lane > 0:
-        scale = torch.tensor([1.0, cfg.lane_heading_scale_m])  # (2,) heading rad -> metres of offset
+        scale = out["lane"].new_tensor([1.0, cfg.lane_heading_scale_m])  # (2,) heading rad -> metres of offset
         parts["lane"] = ((out["lane"] - targets["lane"]).abs() * scale).mean()  # (B, 2) vs (B, 2)
         total = total + cfg.w_lane * parts["lane"]
     return total, {k: float(v.detach()) for k, v in parts.items()}

@@ -50,7 +50,7 @@ class TrainConfig:
     lidar_points: int = 4096
     qformer: str = "query"  # query: the Q-Former's query side trained, MiniLM's text side kept | all
     road_weight: float = 0.0  # stage 1 from a preset: the weight of the BEV road-layout loss (0: the paper's four)
-    lane_weight: float = 0.0  # stage 1: the weight of the lane-place loss (0: --init's, if any, else none; recorder format 3)
+    lane_weight: float = 0.0  # stage 1: the weight of the lane-place loss (0: none, from --init too; recorder format 3)
     lateral_loss: str = "l1"  # l1 (the paper's L1 on both coordinates) | l2: the lateral error squared
     longitudinal_loss: str = "l1"  # l1 (the paper's) | l2: the longitudinal error squared
     llm_train: str = "lora"  # lora: the LoRA adapters only (the paper's) | full: every LLM weight (a small LLM)
@@ -89,10 +89,10 @@ class TrainConfig:
         for name in ("max_speed_mps", "road_weight", "lane_weight", "brake_weight"):  # checked here, not when the checkpoint is written at the end
             if not math.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0, got {getattr(self, name)}")
-        for name in ("lr", "min_lr", "warmup_lr", "encoder_lr", "backbone_lr", "grad_clip"):
+        for name in ("lr", "encoder_lr", "backbone_lr", "grad_clip"):
             if not math.isfinite(getattr(self, name)) or getattr(self, name) <= 0:
                 raise ValueError(f"{name}: expected a finite value > 0, got {getattr(self, name)}")
-        for name in ("weight_decay", "encoder_weight_decay"):
+        for name in ("min_lr", "warmup_lr", "weight_decay", "encoder_weight_decay"):
             if not math.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0, got {getattr(self, name)}")
         for name, choices in (("lateral_loss", ("l1", "l2")), ("longitudinal_loss", ("l1", "l2")),
@@ -145,7 +145,7 @@ class WindowDataset(Dataset):
         out = []
         for ep_dir, clip, end in self.items:
             meas = self.D.read_measurements(self.D.frame_dir(ep_dir, end))
-            last = self.D.waypoint_targets(meas["future_waypoints"])[-1]  # (2,) 2.5 s ahead
+            last = self.D.waypoint_targets(meas["future_waypoints"])[-1]  # (2,) 2.5 s ahead, as driven (either target)
             if end == clip["end"] and clip.get("completed", True):
                 out.append("end")
             elif abs(float(last[1])) > 1.0:
@@ -349,7 +349,7 @@ def build(cfg: TrainConfig, init: str | None):
         if cfg.road_weight:
             mcfg = dataclasses.replace(mcfg, pretrain=dataclasses.replace(mcfg.pretrain, w_road=cfg.road_weight))
         model = BEVDriver(mcfg)
-    if cfg.lane_weight:  # from a preset or --init: the lane head is a pre-training head, built afresh below
+    if cfg.stage == "encoder":  # from a preset or --init: this run's lane weight (a pre-training head, built below)
         model.cfg = dataclasses.replace(model.cfg, pretrain=dataclasses.replace(model.cfg.pretrain, w_lane=cfg.lane_weight))
     if cfg.stage != "encoder" and cfg.waypoint_prior == "speed" and not model.cfg.heads.speed_prior:
         # the head (untrained after stage 1) is switched over here; the checkpoint's config keeps it
@@ -392,7 +392,7 @@ def loss_of(cfg: TrainConfig, model, heads, batch: dict) -> tuple[torch.Tensor, 
         targets = {"detection": batch["detection"], "light": batch["light_state"], "road": batch["road"],
                    "seg": batch["semantic"].long(), "episode": batch["episode"], "frame": batch["frame"],
                    "lane": batch["lane"]}
-        if model.cfg.pretrain.w_lane > 0 and torch.isnan(batch["lane"]).any():
+        if model.cfg.pretrain.w_lane > 0 and not torch.isfinite(batch["lane"]).all():
             raise ValueError("lane_weight: the dataset has no route_offset_m / route_heading_rad (recorded before "
                              "format 3): collect it again, or train without the lane loss")
         return pretrain_loss(out, targets, model.cfg.pretrain)

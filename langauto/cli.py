@@ -463,7 +463,8 @@ def _run(args) -> int:
                     agent_step_timeout_s=args.agent_step_timeout_s,
                     agent_first_step_timeout_s=args.agent_first_step_timeout_s, episode_logs=args.episode_logs,
                     route_seed=args.route_seed, video_dir=str(Path(args.out) / "videos") if args.video else "")
-    check_agent_starts(cfg)  # before any route runs
+    if not args.address:  # before any route runs (a cluster's workers, not this machine, start it there)
+        check_agent_starts(cfg)
     rows = run_benchmark(routes, cfg, Path(args.out), workers=args.workers, progress=not args.quiet,
                          backend=args.backend, address=args.address)
     paths = write_reports(rows, Path(args.out), f"LangAuto-SUMO: {args.agent}, {', '.join(args.tier)}")

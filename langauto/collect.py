@@ -156,7 +156,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
         sensors = Sensors(world.files, PRESETS[cfg.rig], sc.weather, sc.seed)
         pending: list[tuple] = []  # frames waiting for their future waypoints
         shown_log, passed, disturb_until, disturb = [], 0, -1, 0.0
-        next_disturb = int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S)
+        next_disturb = max(1, int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S))
         n_frames, stopped = 0, 0
         path, route_s = world.route_path, route.start_s_m
         for step in range(cfg.max_frames):
@@ -171,10 +171,10 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
                 disturb = rng.choice([-1.0, 1.0]) * cfg.disturb_steer
                 if cfg.disturb_min_fraction < 1.0:  # (the default draws nothing more: its collections stay as they were)
                     disturb *= rng.uniform(cfg.disturb_min_fraction, 1.0)
-                next_disturb = step + int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S)
+                next_disturb = step + max(1, int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S))
             applied = dataclasses.replace(intended, steer=intended.steer + disturb) if step < disturb_until else intended
             meas = _measurements(st, applied, intended, route, progress, frame, expert.cruise_mps)
-            meas["disturbed"] = applied is not intended
+            meas["disturbed"] = step < disturb_until and disturb != 0.0
             route_s = on_route(meas, path.xy, path.s_m, route_s)
             pending.append((step, frame, meas, _actors(st, world.signal_states())))
             st = world.step(applied)

@@ -147,7 +147,9 @@ def test_the_lane_head_reads_every_bev_token_and_its_loss_weighs_the_heading():
     import dataclasses
 
     enc = BEVEncoder(TINY.encoder)
-    heads = PretrainHeads(TINY.encoder, TINY.pretrain, enc.front_channels)
+    cfg = dataclasses.replace(TINY.pretrain, w_lane=1.0)
+    assert PretrainHeads(TINY.encoder, TINY.pretrain, enc.front_channels).lane is None  # off by default: not built
+    heads = PretrainHeads(TINY.encoder, cfg, enc.front_channels)
     tokens, aux = enc(torch.randint(0, 256, (2, 4, 3, 120, 160), dtype=torch.uint8), torch.randn(2, 256, 4), return_aux=True)
     tokens = tokens.detach().requires_grad_(True)
     out = heads(tokens, aux)
@@ -161,7 +163,6 @@ def test_the_lane_head_reads_every_bev_token_and_its_loss_weighs_the_heading():
                "frame": torch.tensor([0, 30])}
     fixed = {k: v.detach() for k, v in heads(tokens, aux).items()}
     assert "lane" not in pretrain_loss(fixed, {**targets, "lane": fixed["lane"]}, TINY.pretrain)[1]  # off by default
-    cfg = dataclasses.replace(TINY.pretrain, w_lane=1.0)
     assert pretrain_loss(fixed, {**targets, "lane": fixed["lane"]}, cfg)[1]["lane"] == 0.0
     off = fixed["lane"] + torch.tensor([0.2, 0.0])  # 0.2 m of offset wrong
     turned = fixed["lane"] + torch.tensor([0.0, 0.04])  # 0.04 rad of heading wrong: 0.2 m at the default scale

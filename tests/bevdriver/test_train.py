@@ -120,6 +120,8 @@ def test_encoder_stage_with_the_lane_loss_from_init_and_without_its_labels(data,
         m.write_text(json.dumps(meas))
     with pytest.raises(ValueError, match="lane_weight: the dataset has no route_offset_m"):
         train(cfg, old, tmp_path / "b", init=str(encoder_run[1]), progress=False)
+    off = train(dataclasses.replace(cfg, lane_weight=0.0), old, tmp_path / "c", init=str(ckpt), progress=False)
+    assert load_checkpoint(off)[0].cfg.pretrain.w_lane == 0.0  # 0 turns it off, from a checkpoint trained with it too
 
 
 def test_pipeline_resumes_after_a_kill_to_the_same_weights(data, encoder_run, tmp_path):
