@@ -190,7 +190,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
     (ep_dir / "clips.json").write_text(json.dumps(clips, indent=1))
     summary = {"route_id": route.id, "town": route.town, "weather": route.weather, "split": split,
                "frames": n_frames, "clips": len(clips["clips"]), "seconds": round(time.perf_counter() - t0, 2),
-               "completed": passed >= len(waypoints) - 2, "format": FORMAT}
+               "completed": passed >= len(waypoints) - 2, "format": FORMAT, "disturbances": disturbances(cfg)}
     done.write_text(json.dumps(summary, indent=1))
     return summary
 
@@ -317,6 +317,11 @@ def _clips(instructor: Instructor, shown_log: list, cfg: CollectConfig, route_do
     return {"clips": clips, "notices": notices, "frames": n}
 
 
+def disturbances(cfg: CollectConfig) -> dict:
+    """The disturbance settings an episode was collected with (in its episode.json)."""
+    return {k: getattr(cfg, k) for k in ("disturb_every_s", "disturb_s", "disturb_steer", "disturb_min_fraction")}
+
+
 def _episode_record(path: Path) -> dict:
     """A finished episode's episode.json (a ValueError naming it where it is not one)."""
     ep = D.read_json(path)
@@ -353,9 +358,13 @@ def collect(routes: list[Route], out_dir: Path, cfg: CollectConfig = CollectConf
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     for done in sorted(out_dir.glob("*/episode.json")):  # a resumed collection must not mix two recorders' data
-        if _episode_record(done).get("format") != FORMAT:
+        ep = _episode_record(done)
+        if ep.get("format") != FORMAT:
             raise ValueError(f"{out_dir} holds episodes of another recorder format ({done}: "
-                             f"{_episode_record(done).get('format')!r}, this one writes {FORMAT}): use a new --out folder")
+                             f"{ep.get('format')!r}, this one writes {FORMAT}): use a new --out folder")
+        if ep.get("disturbances", disturbances(cfg)) != disturbances(cfg):
+            raise ValueError(f"{out_dir} holds episodes collected with other disturbances ({done}: "
+                             f"{ep['disturbances']}, asked for {disturbances(cfg)}): use a new --out folder")
     todo = [r for r in routes if not (out_dir / r.id / "episode.json").exists()]
     bar = None
     if progress and todo:

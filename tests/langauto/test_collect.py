@@ -83,6 +83,9 @@ def test_disturbances_are_flagged_and_their_size_drawn_when_asked(dataset, tmp_p
                                                 disturb_min_fraction=0.3), workers=1, progress=False)
     drawn = sizes(tmp_path)
     assert len(drawn) >= 3 and all(0.09 - 1e-9 <= d <= 0.3 + 1e-9 for d in drawn)
+    assert json.loads((tmp_path / routes[0].id / "episode.json").read_text())["disturbances"]["disturb_steer"] == 0.3
+    with pytest.raises(ValueError, match="collected with other disturbances"):  # a resume does not mix two settings
+        collect(routes, tmp_path, CollectConfig(max_frames=160), workers=1, progress=False)
 
 
 def test_on_route_projects_with_the_side_and_keeps_to_its_stretch():
