@@ -27,6 +27,7 @@ bench: install
 # The reference recipe: from nothing to a trained BEVDriver-tiny checkpoint on 2 CPU cores (see README).
 TINY_TOWNS ?= Town01 Town02 Town03 Town04 Town06 Town07 Town10
 TINY_DATA ?= data/tiny
+COLLECT_FLAGS ?=
 ENC_STEPS ?= 2500
 PIPE_STEPS ?= 3500
 ROAD_WEIGHT ?= 0
@@ -42,7 +43,7 @@ OCCUPIED_P ?= 0.07
 LAST_STAGE = $(if $(filter 0,$(TUNE_STEPS)),pipeline,tune)
 train-tiny: install
 	test -f $(TINY_DATA)/llm/pretrain.json || $(BIN)/bevdriver build-llm $(TINY_DATA)/llm --steps 300
-	$(BIN)/langauto collect --split train --towns $(TINY_TOWNS) --count 1 --workers 2 --quiet --out $(TINY_DATA)/train
+	$(BIN)/langauto collect --split train --towns $(TINY_TOWNS) --count 1 --workers 2 --quiet $(COLLECT_FLAGS) --out $(TINY_DATA)/train
 	$(BIN)/bevdriver train-encoder --data $(TINY_DATA)/train --out $(TINY_DATA)/encoder --steps $(ENC_STEPS) \
 		--batch-size 16 --threads 2 --workers 0 --llm-path $(TINY_DATA)/llm --road-weight $(ROAD_WEIGHT) --lane-weight $(LANE_WEIGHT) --quiet
 	$(BIN)/bevdriver train --data $(TINY_DATA)/train --init $(TINY_DATA)/encoder/checkpoint --out $(TINY_DATA)/pipeline \
@@ -55,7 +56,7 @@ train-tiny: install
 	test $(SAFETY) -eq 0 || $(BIN)/bevdriver train-safety --data $(TINY_DATA)/train --init $(TINY_DATA)/$(LAST_STAGE)/checkpoint \
 		--out $(TINY_DATA)/safety --cache $(TINY_DATA)/pipeline/features --threads 2 --no-lights --occupied-p $(OCCUPIED_P) --quiet
 	$(BIN)/python -m bevdriver.publish $(TINY_DATA) bevdriver/checkpoints/tiny \
-		"make train-tiny TINY_TOWNS='$(TINY_TOWNS)' TINY_DATA=$(TINY_DATA) ENC_STEPS=$(ENC_STEPS) PIPE_STEPS=$(PIPE_STEPS) ROAD_WEIGHT=$(ROAD_WEIGHT) LANE_WEIGHT=$(LANE_WEIGHT) LATERAL_LOSS=$(LATERAL_LOSS) WAYPOINT_PRIOR=$(WAYPOINT_PRIOR) WAYPOINT_TARGET=$(WAYPOINT_TARGET) TUNE_STEPS=$(TUNE_STEPS) MAX_SPEED=$(MAX_SPEED) BRAKE_WEIGHT=$(BRAKE_WEIGHT) SAFETY=$(SAFETY) OCCUPIED_P=$(OCCUPIED_P)" \
+		"make train-tiny TINY_TOWNS='$(TINY_TOWNS)' TINY_DATA=$(TINY_DATA) COLLECT_FLAGS='$(COLLECT_FLAGS)' ENC_STEPS=$(ENC_STEPS) PIPE_STEPS=$(PIPE_STEPS) ROAD_WEIGHT=$(ROAD_WEIGHT) LANE_WEIGHT=$(LANE_WEIGHT) LATERAL_LOSS=$(LATERAL_LOSS) WAYPOINT_PRIOR=$(WAYPOINT_PRIOR) WAYPOINT_TARGET=$(WAYPOINT_TARGET) TUNE_STEPS=$(TUNE_STEPS) MAX_SPEED=$(MAX_SPEED) BRAKE_WEIGHT=$(BRAKE_WEIGHT) SAFETY=$(SAFETY) OCCUPIED_P=$(OCCUPIED_P)" \
 		$(if $(filter 0,$(SAFETY)),$(LAST_STAGE),safety)
 
 clean:

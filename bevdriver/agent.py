@@ -8,7 +8,10 @@ two PID controllers (``langauto.control.WaypointController``) turn the waypoints
 (a checkpoint trained with the optional brake flag also brakes where P(brake now) > the
 controller's ``brake_flag_p``; one with the optional safety heads caps the desired speed by
 ``bevdriver.safety.speed_limit``: objects in the waypoints' corridor, a red light, waypoints
-leading off the road; ``safety=False`` switches that off).
+leading off the road; ``safety=False`` switches that off). ``guard=True`` (not the paper's, off
+by default) adds ``bevdriver.guard``: the raw LiDAR points in the waypoints' corridor cap the desired
+speed so the car stops short of the first obstacle; ``guard`` may also be a dict of ``GuardConfig``
+fields (it is then on).
 Nothing else reaches it: no route, no labels, no world state.
 """
 
@@ -25,13 +28,14 @@ class BEVDriverAgent:
     needs_sensors = True
 
     def __init__(self, checkpoint: str | None = None, threads: int = 1, blank_instruction: bool = False,
-                 safety: bool = True):
+                 safety: bool = True, guard: bool | dict = False):
         import torch
 
         # one thread on purpose: with a second process busy beside it, OpenMP spin-waiting made a
         # ResNet-18 over four cameras 20x slower at 2 threads than at 1 (measured)
         torch.set_num_threads(max(1, int(threads)))
         from bevdriver.checkpoint import load_checkpoint
+        from bevdriver.guard import GuardConfig
         from bevdriver.safety import SafetyConfig
         from langauto.control import PIDConfig, WaypointController
 
@@ -46,6 +50,13 @@ class BEVDriverAgent:
         self.safety = SafetyConfig.from_dict({"road": False, **meta["safety"]}) if (
             safety and "safety" in meta and self.model.safety_head is not None) else None
         self.last_limit: tuple[float, str] | None = None  # (speed cap m/s, why) of the last step, with the layer
+        if isinstance(guard, dict):
+            self.guard = GuardConfig.from_dict(guard)
+        elif isinstance(guard, bool):
+            self.guard = GuardConfig() if guard else None
+        else:
+            raise ValueError(f"guard: expected true, false or a dict of GuardConfig fields, got {guard!r}")
+        self.last_guard: tuple[float, float] | None = None  # (speed cap m/s, obstacle arc m) of the last step
         self.blank_instruction = bool(blank_instruction)  # the language ablation: the model reads ""
         self.last_waypoints = None  # (5, 2) ego frame, for whoever draws them
         self.last_p_done = 0.0
@@ -54,13 +65,14 @@ class BEVDriverAgent:
     def reset(self, info) -> None:
         self.model.new_episode()
         self.controller.reset()
-        self.last_limit = None
+        self.last_limit = self.last_guard = None
 
     def act(self, obs):
         from bevdriver.data import frame_inputs
         from langauto.dataset import live_frame
 
-        x = frame_inputs(live_frame(obs.cameras, obs.lidar), self.lidar_points)
+        frame = live_frame(obs.cameras, obs.lidar)
+        x = frame_inputs(frame, self.lidar_points)
         cams = x["rgb"].permute(0, 2, 3, 1)  # (4, 3, H, W) -> (4, H, W, 3) uint8
         text = "" if self.blank_instruction else obs.instruction
         out = self.model.step(cams, x["lidar"], obs.speed_mps, text)
@@ -73,4 +85,9 @@ class BEVDriverAgent:
             self.last_limit = speed_limit(seen.detection, seen.p_light, seen.p_junction, out.waypoints, self.safety,
                                           seen.offroad)
             limit = self.last_limit[0]
+        if self.guard is not None:
+            from bevdriver.guard import guard_limit
+
+            self.last_guard = guard_limit(frame.lidar, out.waypoints, self.guard)
+            limit = self.last_guard[0] if limit is None else min(limit, self.last_guard[0])
         return self.controller.step(out.waypoints, obs.speed_mps, out.p_brake, limit)

@@ -203,6 +203,33 @@ def test_the_agent_drives_at_the_sensors_level_through_the_runner(data, encoder_
     assert row["access"] == "sensors" and row["isolation"] == "process" and row["agent"] == "bevdriver"
     assert not row["status"].startswith(("Failed - agent", "Failed - crash", "Failed - invalid")), row["status"]
     assert len(log.steps) > 50
+    # the LiDAR guard (an agent option): a ring of returns 3.2 m around the car (whatever way this barely
+    # trained model's waypoints point, its corridor meets the ring under the 2 m stop gap) stops the car;
+    # the same returns on the road leave it alone
+    from bevdriver.agent import BEVDriverAgent
+    from bevdriver.guard import guard_limit
+    from langauto.agents.base import Observation
+    from langauto.dataset import CAMERAS, frame_dir, live_frame, read_frame
+
+    frame = read_frame(frame_dir(next(p for p in data.iterdir() if p.is_dir()), 0))
+    aa, zz = torch.meshgrid(torch.arange(0.0, 6.283, 0.05), torch.arange(0.0, 1.6, 0.2), indexing="ij")
+    ring = torch.stack([3.2 * aa.cos(), 3.2 * aa.sin(), zz, torch.ones_like(aa)], -1).reshape(-1, 4).numpy()
+    floor = ring.copy()
+    floor[:, 2] = 0.0
+    assert BEVDriverAgent(str(ckpt)).guard is None  # off unless asked for
+    agent = BEVDriverAgent(str(ckpt), guard={"stop_gap_m": 2.0})
+    assert agent.guard.stop_gap_m == 2.0
+    for lidar, stops in ((ring, True), (floor, False)):
+        agent.reset(None)
+        obs = Observation(0, 0.0, 3.0, "Follow this road.", cameras=dict(zip(CAMERAS, frame.rgb)), lidar=lidar)
+        control = agent.act(obs)
+        assert agent.last_guard == guard_limit(live_frame(obs.cameras, lidar).lidar, agent.last_waypoints, agent.guard)
+        if stops:  # a cap of 0: full brake at 3 m/s
+            assert agent.last_guard[0] == 0.0 and control.brake == 1.0 and control.throttle == 0.0
+        else:
+            assert agent.last_guard == (float("inf"), float("inf"))
+    with pytest.raises(ValueError, match="guard"):
+        BEVDriverAgent(str(ckpt), guard="yes")
 
 
 def test_train_config_rejects_unknown_keys_and_bad_values():
