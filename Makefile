@@ -27,16 +27,18 @@ bench: install
 # The reference recipe: from nothing to a trained BEVDriver-tiny checkpoint on 2 CPU cores (see README).
 TINY_TOWNS ?= Town01 Town02 Town03 Town04 Town06 Town07 Town10
 TINY_DATA ?= data/tiny
-COLLECT_FLAGS ?=
+# Defaults: the committed checkpoint's recipe (README, "The reference recipe"); the paper's plain settings
+# are COLLECT_FLAGS= ROAD_WEIGHT=0 LANE_WEIGHT=0 LATERAL_LOSS=l1 WAYPOINT_PRIOR=none WAYPOINT_TARGET=driven TUNE_STEPS=0 MAX_SPEED=0.
+COLLECT_FLAGS ?= --disturb-every-s 5 --disturb-s 1.0 --disturb-steer 0.3 --disturb-min-fraction 0.3
 ENC_STEPS ?= 2500
-PIPE_STEPS ?= 3500
-ROAD_WEIGHT ?= 0
-LANE_WEIGHT ?= 0
-LATERAL_LOSS ?= l1
-WAYPOINT_PRIOR ?= none
-WAYPOINT_TARGET ?= driven
-TUNE_STEPS ?= 0
-MAX_SPEED ?= 0
+PIPE_STEPS ?= 2500
+ROAD_WEIGHT ?= 1.0
+LANE_WEIGHT ?= 1.0
+LATERAL_LOSS ?= l2
+WAYPOINT_PRIOR ?= speed
+WAYPOINT_TARGET ?= route
+TUNE_STEPS ?= 1000
+MAX_SPEED ?= 4.0
 BRAKE_WEIGHT ?= 0
 SAFETY ?= 0
 OCCUPIED_P ?= 0.07
@@ -50,7 +52,7 @@ train-tiny: install
 		--steps $(PIPE_STEPS) --batch-size 8 --history 16 --threads 2 --workers 0 --lateral-loss $(LATERAL_LOSS) \
 		--waypoint-prior $(WAYPOINT_PRIOR) --waypoint-target $(WAYPOINT_TARGET) --max-speed-mps $(MAX_SPEED) --brake-weight $(BRAKE_WEIGHT) --quiet
 	test $(TUNE_STEPS) -eq 0 || $(BIN)/bevdriver train --data $(TINY_DATA)/train --init $(TINY_DATA)/pipeline/checkpoint \
-		--out $(TINY_DATA)/tune --steps $(TUNE_STEPS) --batch-size 8 --history 16 --threads 2 --workers 0 \
+		--out $(TINY_DATA)/tune --cache $(TINY_DATA)/pipeline/features --steps $(TUNE_STEPS) --batch-size 8 --history 16 --threads 2 --workers 0 \
 		--lateral-loss l2 --longitudinal-loss l2 --waypoint-prior $(WAYPOINT_PRIOR) --waypoint-target $(WAYPOINT_TARGET) --warmup-steps 50 --max-speed-mps $(MAX_SPEED) \
 		--brake-weight $(BRAKE_WEIGHT) --quiet
 	test $(SAFETY) -eq 0 || $(BIN)/bevdriver train-safety --data $(TINY_DATA)/train --init $(TINY_DATA)/$(LAST_STAGE)/checkpoint \

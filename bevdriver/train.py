@@ -409,9 +409,11 @@ def loss_of(cfg: TrainConfig, model, heads, batch: dict) -> tuple[torch.Tensor, 
 
 
 def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, progress: bool = True,
-          stop_after: int | None = None) -> Path | None:
+          stop_after: int | None = None, cache: Path | None = None) -> Path | None:
     """Run (or resume) one stage into ``out``; returns the checkpoint folder it writes at the end.
-    ``stop_after``: stop (as a kill would, right after saving) at that step; returns None."""
+    ``stop_after``: stop (as a kill would, right after saving) at that step; returns None. ``cache``:
+    where stage 2 caches the frozen encoder's tokens (default OUT/features; the folder of an earlier
+    run on the same data serves, as the cache is keyed by the encoder's weights)."""
     from bevdriver.checkpoint import save_checkpoint
     from bevdriver.data import FrameDataset
     from langauto.control import PIDConfig
@@ -420,6 +422,8 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: exists and is not a folder (--out is the run folder)")
+    if cache is not None and cfg.stage != "pipeline":
+        raise ValueError(f"a feature cache is for the pipeline stage (frozen encoder), not {cfg.stage}")
     out.mkdir(parents=True, exist_ok=True)
     stamp = {"config": dataclasses.asdict(cfg), "data": str(Path(data).resolve()), "init": init or ""}
     run_file = out / "run.json"
@@ -447,7 +451,7 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     if cfg.stage == "encoder":
         dataset = FrameDataset(data, cfg.lidar_points)
     elif cfg.stage == "pipeline":
-        feats = cache_features(model, data, out / "features", cfg.lidar_points, progress)
+        feats = cache_features(model, data, Path(cache) if cache else out / "features", cfg.lidar_points, progress)
         dataset = WindowDataset(data, cfg.history, cfg.clip_stride, cfg.lidar_points, feats, cfg.waypoint_target)
     else:
         dataset = WindowDataset(data, cfg.history, cfg.clip_stride, cfg.lidar_points,
@@ -568,11 +572,13 @@ def _main(argv: list[str]) -> int:
     p.add_argument("--out", required=True, help="the run folder (resumes what is there)")
     p.add_argument("--init", help="a checkpoint folder to start from (stages 2 and 3: stage 1's checkpoint)")
     add_flags(p, TrainConfig, skip=("stage",))  # bool fields are switches: --brake-only
+    p.add_argument("--cache", help="stage 2: where the frozen encoder's tokens are cached (default OUT/features; "
+                                   "an earlier stage-2 run's folder on the same data and encoder serves)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     values = flag_values(a, TrainConfig, skip=("stage",))
     cfg = TrainConfig(stage=a.stage, **values)
-    print(train(cfg, Path(a.data), Path(a.out), a.init, progress=not a.quiet))
+    print(train(cfg, Path(a.data), Path(a.out), a.init, progress=not a.quiet, cache=a.cache))
     return 0
 
 

@@ -436,7 +436,7 @@ def _run(args) -> int:
     from langauto.instructions import PRESETS as INSTRUCTION_PRESETS
     from langauto.report import write_reports
     from langauto.routes import default_route_file, load_routes
-    from langauto.runner import RunConfig, run_benchmark
+    from langauto.runner import RunConfig, pending_runs, run_benchmark
 
     if args.address and args.backend != "ray":
         raise UsageError("langauto run: argument --address: only with --backend ray")
@@ -463,8 +463,8 @@ def _run(args) -> int:
                     agent_step_timeout_s=args.agent_step_timeout_s,
                     agent_first_step_timeout_s=args.agent_first_step_timeout_s, episode_logs=args.episode_logs,
                     route_seed=args.route_seed, video_dir=str(Path(args.out) / "videos") if args.video else "")
-    if not args.address:  # before any route runs (a cluster's workers, not this machine, start it there)
-        check_agent_starts(cfg)
+    if not args.address and pending_runs(routes, cfg.reps, Path(args.out)):  # before any route runs (a cluster's
+        check_agent_starts(cfg)  # workers, not this machine, start it there; a finished run resumes with none)
     rows = run_benchmark(routes, cfg, Path(args.out), workers=args.workers, progress=not args.quiet,
                          backend=args.backend, address=args.address)
     paths = write_reports(rows, Path(args.out), f"LangAuto-SUMO: {args.agent}, {', '.join(args.tier)}")

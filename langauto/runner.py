@@ -500,6 +500,12 @@ def read_results(path: Path) -> list[dict]:
     return rows
 
 
+def pending_runs(routes: list[Route], reps: int, out_dir: Path) -> list[tuple[Route, int]]:
+    """The (route, repetition) pairs without a row in ``out_dir/results.jsonl`` yet (what a run resumes)."""
+    done = {(r["route_id"], r["rep"]) for r in read_results(Path(out_dir) / "results.jsonl")}
+    return [(r, rep) for r in routes for rep in range(reps) if (r.id, rep) not in done]
+
+
 def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: int = 1, progress: bool = True,
                   backend: str = "local", address: str | None = None) -> list[dict]:
     """Run every (route, repetition) not already in ``out_dir/results.jsonl``; returns all rows, sorted."""
@@ -519,8 +525,7 @@ def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: i
             changed = sorted(k for k in set(before) | set(scored) if before.get(k) != scored.get(k))
             raise ValueError(f"{out_dir} holds results of another configuration (differs in {', '.join(changed)}): "
                              "use a new --out folder")
-    done = {(r["route_id"], r["rep"]) for r in read_results(results)}
-    tasks = [(r, rep) for r in routes for rep in range(cfg.reps) if (r.id, rep) not in done]
+    tasks = pending_runs(routes, cfg.reps, out_dir)
     config.write_text(json.dumps({"run": _cfg_to_dict(cfg), "routes": [r.id for r in routes]}, indent=1))
     bar = None
     if progress and tasks:

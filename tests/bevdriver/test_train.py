@@ -141,6 +141,24 @@ def test_pipeline_resumes_after_a_kill_to_the_same_weights(data, encoder_run, tm
         train(dataclasses.replace(cfg, lr=1.0), data, tmp_path / "b", progress=False)
 
 
+def test_a_later_run_reads_an_earlier_runs_feature_cache(data, encoder_run, tmp_path):
+    cfg = TrainConfig(stage="pipeline", steps=2, save_every=100, **SMALL)
+    first = train(cfg, data, tmp_path / "a", init=str(encoder_run[1]), progress=False)
+    cached = sorted((tmp_path / "a" / "features").rglob("*.pt"))
+    assert cached  # one file per episode, under the encoder's hash
+    stamps = [f.stat().st_mtime_ns for f in cached]
+    tuned = dataclasses.replace(cfg, lateral_loss="l2", longitudinal_loss="l2")
+    shared = train(tuned, data, tmp_path / "b", init=str(first), progress=False, cache=tmp_path / "a" / "features")
+    own = train(tuned, data, tmp_path / "c", init=str(first), progress=False)
+    assert not (tmp_path / "b" / "features").exists()
+    assert [f.stat().st_mtime_ns for f in cached] == stamps  # read, not written again
+    a = torch.load(shared / "weights.pt", weights_only=True)
+    b = torch.load(own / "weights.pt", weights_only=True)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(ValueError, match="for the pipeline stage"):
+        train(TrainConfig(stage="encoder", steps=1, **SMALL), data, tmp_path / "d", cache=tmp_path / "a" / "features")
+
+
 def test_end_to_end_trains_the_encoder_too(data, encoder_run, tmp_path):
     cfg = TrainConfig(stage="end_to_end", steps=2, save_every=100, **SMALL)
     ckpt = train(cfg, data, tmp_path, init=str(encoder_run[1]), progress=False)
@@ -255,6 +273,8 @@ def test_the_command_line_takes_switches_as_switches(tmp_path, capsys):
     assert "brake_only: needs brake_weight" in capsys.readouterr().err
     assert main([*base, "--steps", "0"]) == 1  # without it: False (the old type=bool made any value True)
     assert "brake_only" not in capsys.readouterr().err
+    assert main(["encoder", "--data", str(tmp_path), "--out", str(tmp_path / "e"), "--cache", str(tmp_path)]) == 1
+    assert "a feature cache is for the pipeline stage" in capsys.readouterr().err
 
 
 def test_the_safety_heads_are_fitted_alone_and_the_agent_caps_its_speed_with_them(data, encoder_run, tmp_path):

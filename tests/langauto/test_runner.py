@@ -4,7 +4,7 @@ import pytest
 
 from langauto.cli import main as cli
 from langauto.routes import default_route_file, load_routes
-from langauto.runner import TIMING_FIELDS, RunConfig, read_results, run_benchmark, run_route
+from langauto.runner import TIMING_FIELDS, RunConfig, pending_runs, read_results, run_benchmark, run_route
 
 pytestmark = pytest.mark.sumo
 
@@ -35,12 +35,15 @@ def test_results_written_resumed_and_deterministic_across_workers(tmp_path):
     assert [json.loads(x)["route_id"] for x in lines] == sorted(r.id for r in routes)
     two = run_benchmark(routes, RunConfig(reps=1), tmp_path / "b", workers=2, progress=False)
     assert strip_timing(one) == strip_timing(two)
-    # resume: nothing left to do, nothing rerun
+    # resume: nothing left to do (`langauto run` then starts no agent to check it), nothing rerun
+    assert pending_runs(routes, 1, tmp_path / "a") == [] and len(pending_runs(routes, 2, tmp_path / "a")) == 3
     again = run_benchmark(routes, RunConfig(reps=1), tmp_path / "a", workers=1, progress=False)
     assert again == one
     # a kill loses at most the route in flight: drop one line (and leave half a line), resume redoes only it
     path = tmp_path / "a" / "results.jsonl"
     path.write_text("\n".join(lines[:2]) + '\n{"route_id": "Town10_ti')
+    left = [(r.id, rep) for r, rep in pending_runs(routes, 1, tmp_path / "a")]
+    assert left == [(json.loads(lines[2])["route_id"], 0)]
     redone = run_benchmark(routes, RunConfig(reps=1), tmp_path / "a", workers=1, progress=False)
     assert strip_timing(redone) == strip_timing(one)
     assert [r["wall_s"] for r in redone[:2]] == [r["wall_s"] for r in one[:2]]  # the first two were not rerun
