@@ -32,7 +32,33 @@ def _reaches(o, seg: np.ndarray, reach_m: float, horizon_s: float, step_s: float
     return False
 
 
+# the path the expert steers along is its centreline averaged over +-this many points (1 m apart), in junction
+# boxes and elsewhere (tiny / short / long x3 DS 99.2 / 92.0 / 88.7; with +-4 in boxes, 94.8 / 90.0 / 88.0: it
+# cut the inside of right turns onto the kerb at some exits; +-4 everywhere put the car 0.8 m inside Town03's
+# roundabout ring, where the next lane's cars hit it)
+SMOOTH_HALF_WINDOW = 2
+SMOOTH_HALF_WINDOW_JUNCTION = 2
+
+
+def _smoothed(path_xy: np.ndarray, half_window: int = SMOOTH_HALF_WINDOW) -> np.ndarray:
+    """The path (K, 2), points 1 m apart, averaged over +-``half_window`` points (the ends held): a
+    junction's centreline is a few chords whose kinks (65 deg at one point on Town04's north terminal)
+    the car cannot follow within its 4.1 m turning circle: it overshot them onto the kerb (Town04's long
+    routes x3: 9 kerb contacts on the raw path, 6 on the path averaged over +-2 m)."""
+    if half_window <= 0 or len(path_xy) < 2 * half_window + 1:
+        return path_xy
+    padded = np.concatenate([np.repeat(path_xy[:1], half_window, 0), path_xy, np.repeat(path_xy[-1:], half_window, 0)])
+    kernel = np.ones(2 * half_window + 1) / (2 * half_window + 1)
+    return np.stack([np.convolve(padded[:, k], kernel, mode="valid") for k in (0, 1)], axis=1)  # (K, 2)
+
+
+WALKER_NEAR_M = 1.0  # a walker this close to the ego's corridor ahead is passed at WALKER_PASS_MPS
+WALKER_PASS_MPS = 2.0
 CURVE_ARC_M = 4.0  # the expert's curvature estimate: heading change over this much path
+# the bend speed holds until the box is out of the bend: looking only ahead of the centre, the limit rose
+# mid-turn (3.1 -> 6 m/s in Town02's tight corners), the car sped up with its heading 30 deg behind the path
+# and its front swung into the oncoming lane at the exit
+CURVE_BEHIND_M = 6.0  # about the car's length past it
 LEVEL_M = 3.0  # actors whose road is this much above or below ours are on another level
 # the car runs wide of pure pursuit's arc in bends (the steering's 3 rad/s, the slip of the box-centre model):
 # its aim point moves into the bend by this x lookahead^2 x curvature / 2 (measured on five long routes:
@@ -71,6 +97,12 @@ class ExpertAgent(Agent):
     def reset(self, info: RouteInfo) -> None:
         self.info = info.plan
         self.progress = Progress(self.info.path_xy, self.info.path_s_m, self.info.start_s_m)
+        # what it steers along (its progress is on the path itself): the path smoothed (in junctions, their own)
+        boxed = np.zeros(len(self.info.path_s_m), bool)
+        for a, b in self.info.junction_spans_m:
+            boxed |= (self.info.path_s_m >= a - 2.0) & (self.info.path_s_m <= b + 2.0)
+        self.steer_xy = np.where(boxed[:, None], _smoothed(self.info.path_xy, SMOOTH_HALF_WINDOW_JUNCTION),
+                                 _smoothed(self.info.path_xy, SMOOTH_HALF_WINDOW))
         self.stopped_at: dict[float, int] = {}  # stop line -> steps spent stopped there
         self.done_stops: set[float] = set()
         self.waited_s: dict[float, float] = {}  # junction start -> seconds spent waiting at its entry
@@ -94,7 +126,7 @@ class ExpertAgent(Agent):
         lookahead = max(2.5, 0.35 * e.speed_mps + 1.5) if bend < self.cruise_mps else max(3.5, 0.6 * e.speed_mps + 2.5)
         kappa = self._signed_curvature(s + lookahead)  # + left
         offset = max(-1.0, min(1.0, LEAD_GAIN * lookahead ** 2 * kappa / 2))  # into the bend
-        steer = pure_pursuit(e, path_xy, path_s, s, lookahead, self.params, offset)
+        steer = pure_pursuit(e, self.steer_xy, path_s, s, lookahead, self.params, offset)
         for light in st.lights[:1]:
             if light.state in ("red", "yellow") and light.distance_m > -1.0:
                 if light.state == "red" or light.distance_m > e.speed_mps ** 2 / (2 * 4.0):
@@ -112,6 +144,8 @@ class ExpertAgent(Agent):
         gap = self._gap(st, s, committed=inside or changing)
         if gap is not None:
             target = min(target, self._stop_for(gap - 4.0))
+        if self._walker_near(st, s):  # SUMO's walkers do not look: pass them at a speed that can stop short
+            target = min(target, WALKER_PASS_MPS)
         for a, b in self.info.junction_spans_m:  # do not block the box: enter only when it can be crossed
             front = s + self.params.length_m / 2
             if not (0.0 < a - front < 10.0):
@@ -158,12 +192,13 @@ class ExpertAgent(Agent):
         return math.sqrt(2.0 * self.decel_mps2 * max(distance_m, 0.0))
 
     def _curve_limit(self, s: float) -> float:
-        """The speed for 2.2 m/s^2 of lateral acceleration on the sharpest bend of the next 18 m.
+        """The speed for 2.2 m/s^2 of lateral acceleration on the sharpest bend from ``CURVE_BEHIND_M``
+        behind ``s`` to 18 m ahead.
 
         Curvature is the heading change over ``CURVE_ARC_M`` of path: a junction's centreline is a chain
         of chords whose single kinks (20-30 degrees at a 1 m step) are not a 2 m radius."""
         path_xy, path_s = self.info.path_xy, self.info.path_s_m
-        ahead = (path_s > s) & (path_s < s + 18.0 + CURVE_ARC_M)
+        ahead = (path_s > s - CURVE_BEHIND_M) & (path_s < s + 18.0 + CURVE_ARC_M)
         pts, ps = path_xy[ahead], path_s[ahead]
         if len(pts) < 4:
             return math.inf
@@ -207,6 +242,20 @@ class ExpertAgent(Agent):
                 if d.min() < st.ego.width_m / 2 + (0.8 if moving else 0.2):
                     return False
         return True
+
+    def _walker_near(self, st, s: float) -> bool:
+        """A pedestrian within ``WALKER_NEAR_M`` of the corridor (the ego's half width each side of the path)
+        along the next 12 m."""
+        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        seg = path_xy[(path_s >= s) & (path_s <= s + 12.0)]
+        if len(seg) == 0:
+            return False
+        for a in st.actors:
+            if a.kind != "pedestrian" or math.hypot(a.x_m - st.ego.x_m, a.y_m - st.ego.y_m) > 20.0:
+                continue
+            if np.min(np.hypot(seg[:, 0] - a.x_m, seg[:, 1] - a.y_m)) < st.ego.width_m / 2 + WALKER_NEAR_M:
+                return True
+        return False
 
     def _in_junction(self, s: float) -> bool:
         """The ego's box is (partly) inside a junction of the route: committed, it clears the box."""

@@ -8,6 +8,8 @@ DT_S = 0.1
 STEPS_PER_S = 10  # time_s = step / STEPS_PER_S, exact in decimal
 EGO_ID = "ego"
 LIGHT_RANGE_M = 150.0  # lights further ahead on the route are not reported
+STOP_LINE_SLACK_M = 0.3  # the ego's front this close to a stop line has crossed it (SUMO's mapping aside)
+STOP_LINE_DROP_M = 20.0  # a light held short of its stop line is forgotten once the ego is this far from it
 GRADE_SEPARATION_M = 3.0  # actors whose road lies this much above or below the ego's cannot touch it
 SUMO_CONTACT_TOLERANCE_M = 1.0  # a collision SUMO reports counts only where our boxes come this close
 MAP_TOLERANCE_M = 1.5  # SUMO's mapped ego position may differ this much from ours before it is re-mapped freely

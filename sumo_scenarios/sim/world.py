@@ -31,8 +31,9 @@ from sumo_scenarios.ego import Control, EgoMotion, EgoParams, bicycle_step
 from sumo_scenarios.geometry import Bitmap, box_corners, box_points, boxes_overlap
 from sumo_scenarios.scenario import Scenario, ScenarioError
 from sumo_scenarios.sim.common import (DT_S, EGO_ID, GRADE_SEPARATION_M, JUNCTION_MAP_TOLERANCE_M, LIGHT_RANGE_M,
-                                       LIGHT_STATES, MAP_TOLERANCE_M, PEDESTRIAN_BOX_M, STEPS_PER_S,
-                                       SUMO_CONTACT_TOLERANCE_M, VAR, actor_kind, sumo_angle, yaw_of)
+                                       LIGHT_STATES, MAP_TOLERANCE_M, PEDESTRIAN_BOX_M, STEPS_PER_S, STOP_LINE_DROP_M,
+                                       STOP_LINE_SLACK_M, SUMO_CONTACT_TOLERANCE_M, VAR, actor_kind, sumo_angle,
+                                       yaw_of)
 from sumo_scenarios.sim.events import make_event
 from sumo_scenarios.sim.state import (Actor, Collision, EgoState, EventFired, LightPassed, RoutePath, TrafficLight,
                                       WorldState)
@@ -137,7 +138,8 @@ class World:
         self._contacts: set[str] = set()
         self._links = self._internal_links()
         self._ego_junction: tuple[str, str] | None = None  # (junction id, state of the link the ego entered by)
-        self._next_tls: tuple | None = None
+        self._next_tls: tuple | None = None  # SUMO's first light ahead: (tls id, distance, state, link)
+        self._held_light: tuple | None = None  # a light SUMO dropped short of its stop line (see _lights)
         self._pending: dict[str, Callable[[str], None]] = {}
         self._on_route, self._front, self._sub, self._z = True, (0.0, 0.0), {}, 0.0
         self._crossers: list[_Crosser] = []
@@ -265,7 +267,7 @@ class World:
         self._sub = libsumo.vehicle.getSubscriptionResults(EGO_ID)
         if not self._sub:  # SUMO removed or teleported its ego vehicle: nothing after this step is real
             raise WorldError(f"SUMO step {self.step_index}: the ego's SUMO vehicle is gone (teleported or arrived)")
-        self.traffic.top_up()
+        self.traffic.top_up((self.motion.x_m, self.motion.y_m))
         self._sync_route()
         t = self.step_index * DT_S
         for ev in self._events:
@@ -356,17 +358,7 @@ class World:
                 contacts[bid] = ("static", "building", (c.x, c.y) if not c.is_empty else (m.x_m, m.y_m))
         new = tuple(self._collision(k, *v, actors, ego_lane) for k, v in contacts.items() if k not in self._contacts)
         self._contacts = set(contacts)
-        lights = []
-        passed = []
-        for tls_id, link, dist, state in libsumo.vehicle.getNextTLS(EGO_ID):
-            if dist > LIGHT_RANGE_M:
-                break
-            lights.append(TrafficLight(tls_id, LIGHT_STATES.get(state, "off"), float(dist)))
-        head = (lights[0].tls_id, lights[0].distance_m, lights[0].state) if lights else None
-        prev = self._next_tls
-        if prev is not None and prev[1] < 10.0 and (head is None or head[0] != prev[0] or head[1] > prev[1] + 1.0):
-            passed.append(LightPassed(prev[0], prev[2]))
-        self._next_tls = head
+        lights, passed = self._lights()
         edge, lane = sub[VAR["road"]], sub[VAR["lane"]]
         if lane < 0 or not on_road:  # off the drivable area: no lane to report (SUMO may map it to a sidewalk)
             edge, lane = "", -1
@@ -375,6 +367,67 @@ class World:
         fired, self._fired = tuple(self._fired), []
         return WorldState(self.step_index, self.step_index / STEPS_PER_S, ego, actors, tuple(lights), new,
                           tuple(passed), fired, tuple(sub[VAR["edges"]][max(0, sub[VAR["route_index"]]):]))
+
+    def _lights(self) -> tuple[list[TrafficLight], list[LightPassed]]:
+        """The lights ahead on the route and the stop lines crossed this step.
+
+        SUMO's list drops a light when it maps the ego's front onto the junction's internal lane, which it
+        may do with the front still short of the stop line (Town04's north terminal: 1.5 m short, standing
+        at the red light it had stopped for). A dropped light whose stop line the front has not reached
+        (``STOP_LINE_SLACK_M``) stays the first light ahead, at its stop line's distance, until the front
+        crosses it (that is when it counts as passed, in the state it shows then) or the ego is
+        ``STOP_LINE_DROP_M`` away from it.
+        """
+        lights, head = [], None
+        for tls_id, link, dist, state in libsumo.vehicle.getNextTLS(EGO_ID):
+            if dist > LIGHT_RANGE_M:
+                break
+            lights.append(TrafficLight(tls_id, LIGHT_STATES.get(state, "off"), float(dist)))
+            if head is None:
+                head = (tls_id, float(dist), lights[0].state, link)
+        passed = []
+        prev, held = self._next_tls, self._held_light
+        if held is not None and head is not None and (head[0], head[3]) == held[:2]:
+            held = None  # SUMO maps the front back before the line: its own list has the light again
+        if prev is not None and prev[1] < 10.0 and (head is None or head[0] != prev[0] or head[1] > prev[1] + 1.0):
+            if held is not None:  # a second light dropped while one is held: the held one is behind us now
+                passed.append(LightPassed(held[0], self._link_light(held)))
+            held = self._stop_line(prev[0], prev[3])
+            if held is None or self._short_of(held) <= STOP_LINE_SLACK_M:
+                passed.append(LightPassed(prev[0], prev[2]))  # crossed as SUMO says: the state it had
+                held = None
+        elif held is not None:
+            short_m = self._short_of(held)
+            if short_m <= STOP_LINE_SLACK_M:
+                passed.append(LightPassed(held[0], self._link_light(held)))
+                held = None
+            elif math.hypot(held[2][0] - self._front[0], held[2][1] - self._front[1]) > STOP_LINE_DROP_M:
+                held = None
+        if held is not None:
+            lights.insert(0, TrafficLight(held[0], self._link_light(held), max(0.0, self._short_of(held))))
+        self._next_tls, self._held_light = head, held
+        return lights, passed
+
+    def _stop_line(self, tls_id: str, link: int) -> tuple | None:
+        """(tls id, link index, stop line point, unit direction of travel) of a light's link, from the end
+        of its incoming lane; None if SUMO has no such link."""
+        try:
+            incoming = libsumo.trafficlight.getControlledLinks(tls_id)[link][0][0]
+            shape = libsumo.lane.getShape(incoming)
+        except (libsumo.TraCIException, IndexError):
+            return None
+        (x0, y0), (x1, y1) = shape[-2][:2], shape[-1][:2]
+        n = math.hypot(x1 - x0, y1 - y0) or 1.0
+        return tls_id, link, (x1, y1), ((x1 - x0) / n, (y1 - y0) / n)
+
+    def _short_of(self, line: tuple) -> float:
+        """How far the ego's front is short of a stop line (m, negative past it)."""
+        (x, y), (dx, dy) = line[2], line[3]
+        return (x - self._front[0]) * dx + (y - self._front[1]) * dy
+
+    @staticmethod
+    def _link_light(line: tuple) -> str:
+        return LIGHT_STATES.get(libsumo.trafficlight.getRedYellowGreenState(line[0])[line[1]], "off")
 
     def _collision(self, other: str, kind: str, source: str, xy, actors: tuple[Actor, ...],
                    ego_lane: str) -> Collision:

@@ -109,6 +109,16 @@ def test_a_walker_already_inside_its_footprint_does_not_hold_it_forever():
     assert act(fresh(46.0), ego_at(46.0, 0.0), ahead).brake > 0.3
 
 
+def test_it_passes_a_walker_beside_its_path_at_walking_pace():
+    from langauto.agents.expert import WALKER_PASS_MPS
+
+    beside = Actor("p1", "pedestrian", 18.0, 1.8, math.pi / 2, 0.0, 0.5, 0.5)  # at the lane's edge, 8 m ahead
+    assert act(fresh(10.0), ego_at(10.0, 6.0), beside).brake > 0.0  # SUMO's walkers step out without looking
+    assert act(fresh(10.0), ego_at(10.0, WALKER_PASS_MPS - 0.5), beside).throttle > 0.0  # it does not stop
+    kerb = Actor("p1", "pedestrian", 18.0, 3.0, math.pi / 2, 0.0, 0.5, 0.5)  # on the sidewalk
+    assert act(fresh(10.0), ego_at(10.0, 6.0), kerb).throttle > 0.0
+
+
 def _turn_plan(radius_m: float, step_deg: float) -> RoutePlan:
     """East 30 m, a left quarter circle of ``radius_m`` drawn as chords of ``step_deg``, north 30 m; points
     1 m apart."""
@@ -130,6 +140,15 @@ def test_curve_speed_follows_the_bend_not_the_kinks_of_its_chords():
         agent.reset(RouteInfo("Town01", "ClearNoon", "", _turn_plan(radius, step)))
         got = agent._curve_limit(20.0)
         assert abs(got - want) / want < 0.2, (radius, step, got, want)
+
+
+def test_the_bend_speed_holds_until_the_box_is_out_of_the_bend():
+    """With its centre just past a tight bend's end the car is still turning (its heading lags the path):
+    looking only ahead, the limit rose mid-turn and the front swung into the oncoming lane at the exit."""
+    agent = ExpertAgent()
+    agent.reset(RouteInfo("Town01", "ClearNoon", "", _turn_plan(4.0, 3.0)))  # the arc: s 30 to 36.3
+    assert agent._curve_limit(37.5) < 1.2 * math.sqrt(8.8)
+    assert agent._curve_limit(45.0) == math.inf  # out of it
 
 
 def test_in_a_bend_it_aims_into_the_bend():
@@ -157,3 +176,45 @@ def test_a_car_on_the_road_above_or_below_does_not_stop_it():
     same = Actor("bg1.0", "vehicle", 18.0, 0.0, math.pi / 2, 0.0, 4.5, 1.8, -6.0)
     assert act(fresh(10.0), ego, above).brake == 0.0
     assert act(fresh(10.0), ego, same).brake > 0.3
+
+
+def _kinked_corner() -> RoutePlan:
+    """East 30 m, then a left corner drawn as chords whose heading jumps 28, 65, 10 and 30 degrees (Town04's
+    north terminal), then straight on; points 1 m apart, the corner a junction."""
+    heads = [0.0] * 30 + [28.0] * 3 + [93.0] * 3 + [103.0] * 3 + [133.0] * 33
+    xy = [(0.0, 0.0)]
+    for h in heads:
+        x, y = xy[-1]
+        xy.append((x + math.cos(math.radians(h)), y + math.sin(math.radians(h))))
+    xy = np.array(xy)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    return RoutePlan("k", float(s[-1]), xy, s, 5.0, float(s[-1]) - 3.0, ((28.0, 44.0),))
+
+
+def _outside_overshoot_m(plan: RoutePlan) -> float:
+    """Drive the expert through ``plan`` on the bicycle model; the most it strays right of the centreline."""
+    from sumo_scenarios.ego import EgoMotion, EgoParams, bicycle_step
+
+    agent, p = ExpertAgent(), EgoParams()
+    agent.reset(RouteInfo("Town01", "ClearNoon", "", plan))
+    m, pts, worst = EgoMotion(5.0, 0.0, 0.0, 4.0), plan.path_xy, 0.0
+    for k in range(150):
+        ego = EgoState(m.x_m, m.y_m, m.yaw_rad, m.speed_mps, 0.0, m.steer_rad, p.length_m, p.width_m, "a_b", 0, 0.0, True)
+        st = WorldState(k, k * 0.1, ego, (), (), (), (), (), ())
+        m = bicycle_step(m, agent.act(Observation(k, k * 0.1, m.speed_mps, "", state=st)), 0.1, p)
+        i = min(int(np.argmin(np.hypot(pts[:, 0] - m.x_m, pts[:, 1] - m.y_m))), len(pts) - 2)
+        (tx, ty), (dx, dy) = pts[i + 1] - pts[i], (m.x_m - pts[i][0], m.y_m - pts[i][1])
+        worst = max(worst, -(tx * dy - ty * dx) / math.hypot(tx, ty))
+    return worst
+
+
+def test_it_steers_a_smoothed_path_through_a_junctions_kinked_centreline(monkeypatch):
+    """The car cannot follow a 65-degree kink within its turning circle: on the raw chords it overshot
+    onto the outside kerb; steering along the averaged path it turns in earlier."""
+    import langauto.agents.expert as ex
+
+    smoothed = _outside_overshoot_m(_kinked_corner())
+    monkeypatch.setattr(ex, "SMOOTH_HALF_WINDOW", 0)
+    monkeypatch.setattr(ex, "SMOOTH_HALF_WINDOW_JUNCTION", 0)
+    raw = _outside_overshoot_m(_kinked_corner())
+    assert smoothed < 0.35 < raw, (smoothed, raw)

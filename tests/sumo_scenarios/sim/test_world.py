@@ -355,3 +355,28 @@ def test_a_car_on_the_avenue_above_the_tunnel_is_no_contact():
             if st.ego.edge_id == "tun_n_g13":
                 break
         assert under and hits == [] and st.ego.edge_id == "tun_n_g13"
+
+
+def test_a_light_stays_ahead_until_the_front_crosses_its_stop_line():
+    """SUMO maps the front onto Town04's north terminal turn 1.5 m short of the stop line; the light must
+    stay ahead of a car standing there (not passed, not hidden from the agent) until it drives on."""
+    sc = loads_scenario('town = "Town04"\nseed = 1\nduration_s = 60\n[ego]\n'
+                        'route = ["t12_north_term", "north_term_north_b_on"]\n')
+    with World(sc, start_s_m=130.0) as world:
+        st = world.start()
+        passed, short = [], []
+        for _ in range(250):  # up to 3 m/s, then a stop 1.4 m short of the line whatever the light shows
+            d, v = st.lights[0].distance_m, st.ego.speed_mps
+            target = math.sqrt(max(0.0, 4.0 * (d - 1.4)))
+            st = world.step(Control(throttle=0.4) if v < min(target, 3.0) - 0.2 else
+                            Control(brake=min(1.0, 0.5 * (v - target) + 0.1)) if v > target else Control())
+            passed += st.lights_passed
+            if st.ego.speed_mps == 0.0:
+                short.append(st.lights[0].distance_m if st.lights else None)
+        assert not passed and len(short) > 100
+        assert all(s is not None and 0.8 < s < 2.0 for s in short), short[:5]
+        assert st.lights[0].tls_id == "north_term"
+        for _ in range(30):
+            st = world.step(Control(throttle=0.3))
+            passed += st.lights_passed
+        assert [p.tls_id for p in passed] == ["north_term"]  # once, when it crossed
