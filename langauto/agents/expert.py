@@ -32,19 +32,32 @@ def _reaches(o, seg: np.ndarray, reach_m: float, horizon_s: float, step_s: float
     return False
 
 
-# the path the expert steers along is its centreline averaged over +-this many points (1 m apart), in junction
-# boxes and elsewhere (tiny / short / long x3 DS 99.2 / 92.0 / 88.7; with +-4 in boxes, 94.8 / 90.0 / 88.0: it
-# cut the inside of right turns onto the kerb at some exits; +-4 everywhere put the car 0.8 m inside Town03's
+# the path the expert steers along is its centreline averaged over +-this many points (1 m apart), and over more
+# where the path turns tighter than the car can (tiny / short / long x3 DS 97.0 / 92.2 / 90.3; +-2 everywhere:
+# 99.2 / 92.0 / 88.7, 4 kerb contacts in Town04's 65-degree kink; +-4 in every junction box cut the inside of
+# right turns onto the kerb at some exits, tiny 94.8; +-4 everywhere put the car 0.8 m inside Town03's
 # roundabout ring, where the next lane's cars hit it)
 SMOOTH_HALF_WINDOW = 2
-SMOOTH_HALF_WINDOW_JUNCTION = 2
+SMOOTH_HALF_WINDOW_TIGHT = 4
+
+
+def _tighter_than(path_xy: np.ndarray, radius_m: float) -> np.ndarray:
+    """(K,) bool: points within 4 m of where the path (points 1 m apart) turns by more than 4 m / ``radius_m``
+    over 4 m (a kink the car cannot follow)."""
+    if len(path_xy) < 6:
+        return np.zeros(len(path_xy), bool)
+    head = np.unwrap(np.arctan2(np.diff(path_xy[:, 1]), np.diff(path_xy[:, 0])))  # (K-1,)
+    turn = np.abs(head[4:] - head[:-4])  # (K-5,) over 4 m
+    hot = np.zeros(len(path_xy), bool)
+    hot[2:2 + len(turn)] = turn > 4.0 / radius_m
+    return np.convolve(hot, np.ones(9), mode="same") > 0  # +-4 m around
 
 
 def _smoothed(path_xy: np.ndarray, half_window: int = SMOOTH_HALF_WINDOW) -> np.ndarray:
     """The path (K, 2), points 1 m apart, averaged over +-``half_window`` points (the ends held): a
     junction's centreline is a few chords whose kinks (65 deg at one point on Town04's north terminal)
     the car cannot follow within its 4.1 m turning circle: it overshot them onto the kerb (Town04's long
-    routes x3: 9 kerb contacts on the raw path, 6 on the path averaged over +-2 m)."""
+    routes x3: 9 kerb contacts on the raw path, 6 averaged over +-2 m, none with +-4 m at the kink)."""
     if half_window <= 0 or len(path_xy) < 2 * half_window + 1:
         return path_xy
     padded = np.concatenate([np.repeat(path_xy[:1], half_window, 0), path_xy, np.repeat(path_xy[-1:], half_window, 0)])
@@ -97,11 +110,9 @@ class ExpertAgent(Agent):
     def reset(self, info: RouteInfo) -> None:
         self.info = info.plan
         self.progress = Progress(self.info.path_xy, self.info.path_s_m, self.info.start_s_m)
-        # what it steers along (its progress is on the path itself): the path smoothed (in junctions, their own)
-        boxed = np.zeros(len(self.info.path_s_m), bool)
-        for a, b in self.info.junction_spans_m:
-            boxed |= (self.info.path_s_m >= a - 2.0) & (self.info.path_s_m <= b + 2.0)
-        self.steer_xy = np.where(boxed[:, None], _smoothed(self.info.path_xy, SMOOTH_HALF_WINDOW_JUNCTION),
+        # what it steers along (its progress is on the path itself): the path smoothed, more where it is too tight
+        tight = _tighter_than(self.info.path_xy, self.params.wheelbase_m / math.tan(self.params.max_steer_rad))
+        self.steer_xy = np.where(tight[:, None], _smoothed(self.info.path_xy, SMOOTH_HALF_WINDOW_TIGHT),
                                  _smoothed(self.info.path_xy, SMOOTH_HALF_WINDOW))
         self.stopped_at: dict[float, int] = {}  # stop line -> steps spent stopped there
         self.done_stops: set[float] = set()

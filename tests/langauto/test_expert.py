@@ -215,6 +215,6 @@ def test_it_steers_a_smoothed_path_through_a_junctions_kinked_centreline(monkeyp
 
     smoothed = _outside_overshoot_m(_kinked_corner())
     monkeypatch.setattr(ex, "SMOOTH_HALF_WINDOW", 0)
-    monkeypatch.setattr(ex, "SMOOTH_HALF_WINDOW_JUNCTION", 0)
+    monkeypatch.setattr(ex, "SMOOTH_HALF_WINDOW_TIGHT", 0)
     raw = _outside_overshoot_m(_kinked_corner())
     assert smoothed < 0.35 < raw, (smoothed, raw)
