@@ -139,7 +139,7 @@ class World:
         self._links = self._internal_links()
         self._ego_junction: tuple[str, str] | None = None  # (junction id, state of the link the ego entered by)
         self._next_tls: tuple | None = None  # SUMO's first light ahead: (tls id, distance, state, link)
-        self._held_light: tuple | None = None  # a light SUMO dropped short of its stop line (see _lights)
+        self._held_light: _StopLine | None = None  # a light SUMO dropped short of its stop line (see _lights)
         self._pending: dict[str, Callable[[str], None]] = {}
         self._on_route, self._front, self._sub, self._z = True, (0.0, 0.0), {}, 0.0
         self._crossers: list[_Crosser] = []
@@ -387,30 +387,30 @@ class World:
                 head = (tls_id, float(dist), lights[0].state, link)
         passed = []
         prev, held = self._next_tls, self._held_light
-        if held is not None and head is not None and (head[0], head[3]) == held[:2]:
+        if held is not None and head is not None and (head[0], head[3]) == (held.tls_id, held.link):
             held = None  # SUMO maps the front back before the line: its own list has the light again
         if prev is not None and prev[1] < 10.0 and (head is None or head[0] != prev[0] or head[1] > prev[1] + 1.0):
             if held is not None:  # a second light dropped while one is held: the held one is behind us now
-                passed.append(LightPassed(held[0], self._link_light(held)))
+                passed.append(LightPassed(held.tls_id, held.state()))
             held = self._stop_line(prev[0], prev[3])
-            if held is None or self._short_of(held) <= STOP_LINE_SLACK_M:
+            if held is None or held.short_of(self._front) <= STOP_LINE_SLACK_M:
                 passed.append(LightPassed(prev[0], prev[2]))  # crossed as SUMO says: the state it had
                 held = None
         elif held is not None:
-            short_m = self._short_of(held)
+            short_m = held.short_of(self._front)
             if short_m <= STOP_LINE_SLACK_M:
-                passed.append(LightPassed(held[0], self._link_light(held)))
+                passed.append(LightPassed(held.tls_id, held.state()))
                 held = None
-            elif math.hypot(held[2][0] - self._front[0], held[2][1] - self._front[1]) > STOP_LINE_DROP_M:
+            elif math.hypot(held.x_m - self._front[0], held.y_m - self._front[1]) > STOP_LINE_DROP_M:
                 held = None
         if held is not None:
-            lights.insert(0, TrafficLight(held[0], self._link_light(held), max(0.0, self._short_of(held))))
+            lights.insert(0, TrafficLight(held.tls_id, held.state(), max(0.0, held.short_of(self._front))))
         self._next_tls, self._held_light = head, held
         return lights, passed
 
-    def _stop_line(self, tls_id: str, link: int) -> tuple | None:
-        """(tls id, link index, stop line point, unit direction of travel) of a light's link, from the end
-        of its incoming lane; None if SUMO has no such link."""
+    @staticmethod
+    def _stop_line(tls_id: str, link: int) -> _StopLine | None:
+        """A light's link's stop line, at the end of its incoming lane; None if SUMO has no such link."""
         try:
             incoming = libsumo.trafficlight.getControlledLinks(tls_id)[link][0][0]
             shape = libsumo.lane.getShape(incoming)
@@ -418,16 +418,7 @@ class World:
             return None
         (x0, y0), (x1, y1) = shape[-2][:2], shape[-1][:2]
         n = math.hypot(x1 - x0, y1 - y0) or 1.0
-        return tls_id, link, (x1, y1), ((x1 - x0) / n, (y1 - y0) / n)
-
-    def _short_of(self, line: tuple) -> float:
-        """How far the ego's front is short of a stop line (m, negative past it)."""
-        (x, y), (dx, dy) = line[2], line[3]
-        return (x - self._front[0]) * dx + (y - self._front[1]) * dy
-
-    @staticmethod
-    def _link_light(line: tuple) -> str:
-        return LIGHT_STATES.get(libsumo.trafficlight.getRedYellowGreenState(line[0])[line[1]], "off")
+        return _StopLine(tls_id, link, x1, y1, (x1 - x0) / n, (y1 - y0) / n)
 
     def _collision(self, other: str, kind: str, source: str, xy, actors: tuple[Actor, ...],
                    ego_lane: str) -> Collision:
@@ -623,6 +614,26 @@ def boxes_bear_out(ego_corners, actor: Actor) -> bool:
 def _junction_of(internal_lane: str) -> str:
     """':b1_4_0' (an internal lane) -> 'b1' (its junction)."""
     return internal_lane[1:].rsplit("_", 2)[0] if internal_lane.startswith(":") else ""
+
+
+@dataclass(frozen=True)
+class _StopLine:
+    """A light's stop line: its point and the unit direction of travel across it (world frame, m)."""
+
+    tls_id: str
+    link: int  # the light's link index
+    x_m: float
+    y_m: float
+    dx: float
+    dy: float
+
+    def short_of(self, front_xy: tuple[float, float]) -> float:
+        """How far a front bumper at ``front_xy`` is short of the line (m, negative past it)."""
+        return (self.x_m - front_xy[0]) * self.dx + (self.y_m - front_xy[1]) * self.dy
+
+    def state(self) -> str:
+        """What the light shows its link now."""
+        return LIGHT_STATES.get(libsumo.trafficlight.getRedYellowGreenState(self.tls_id)[self.link], "off")
 
 
 @dataclass
