@@ -33,6 +33,10 @@ class EncoderConfig:
     # own pixels (a weather's global brightness / contrast / tint taken out before the backbone)
     image_norm: str = "imagenet"
     lidar_width: float = 0.25  # channel multiplier of the LiDAR ResNet-18
+    # the LiDAR ResNet's output stride: 32 (its last stage, InterFuser's; 3 x 3 tokens of 13 m on tiny's
+    # 80 x 80 raster) or 16 / 8 (it stops after its third / second stage: 5 x 5 / 10 x 10 tokens).
+    # Tried at 16 on the tiny recipe (2026-12-17): closed-loop DS 31.3 against 39.3 at 32 (README)
+    lidar_stride: int = 32
     lidar_cell_m: float = 0.5  # BEV raster cell size
     lidar_ahead_m: float = 28.0  # raster extent: x in [-behind, ahead), y in [-side, side)
     lidar_behind_m: float = 12.0
@@ -51,6 +55,8 @@ class EncoderConfig:
             raise ValueError(f"encoder.image_backbone: {self.image_backbone!r} is not resnet18 or resnet50")
         if self.image_norm not in ("imagenet", "per_image"):
             raise ValueError(f"encoder.image_norm: {self.image_norm!r} is not imagenet or per_image")
+        if self.lidar_stride not in (8, 16, 32):
+            raise ValueError(f"encoder.lidar_stride: expected 8, 16 or 32, got {self.lidar_stride!r}")
         if 20 % self.bev_grid:
             raise ValueError(f"encoder.bev_grid: {self.bev_grid} does not divide the 20 x 20 detection grid")
         if self.d_model % self.heads:

@@ -1,6 +1,7 @@
 """InterFuser-style BEV encoder: four cameras + a LiDAR BEV raster -> BEV tokens.
 
-Cameras go through one shared image ResNet (stride 32), the LiDAR raster through a ResNet-18;
+Cameras go through one shared image ResNet (stride 32), the LiDAR raster through a ResNet-18 (stride
+``lidar_stride``: 32, or 16 / 8 with its later stages left out);
 both are projected to ``d_model`` and get a learned positional embedding per feature-map cell and
 a sensor embedding (front, left, right, rear, lidar). A transformer encoder runs over
 ``[BEV queries (G*G); light token; frame token; sensor tokens]`` and keeps the first ``G*G + 2``
@@ -68,8 +69,8 @@ def normalize_images(rgb: torch.Tensor, hw: tuple[int, int], mode: str = "imagen
     return (x - mean) / std
 
 
-def _stride32(n: int) -> int:  # output size of the ResNet stem + 4 stages (each ceil(n / 2))
-    for _ in range(5):
+def _strided(n: int, stride: int = 32) -> int:  # output size of the ResNet stem + stages (each ceil(n / 2))
+    for _ in range(int(math.log2(stride))):
         n = math.ceil(n / 2)
     return n
 
@@ -81,11 +82,13 @@ class BEVEncoder(nn.Module):
         d = cfg.d_model
         self.image = BUILDERS[cfg.image_backbone](num_classes=0, width=cfg.image_width)
         self.lidar = resnet18(num_classes=0, in_channels=3, width=cfg.lidar_width)
+        self.lidar_stage = int(math.log2(cfg.lidar_stride)) - 1  # 4 (stride 32), 3 (16) or 2 (8)
+        self.lidar.keep_stages(self.lidar_stage)
         self.image_proj = nn.Conv2d(self.image.channels[3], d, 1)
-        self.lidar_proj = nn.Conv2d(self.lidar.channels[3], d, 1)
-        self.image_grid = (_stride32(cfg.image_hw[0]), _stride32(cfg.image_hw[1]))
+        self.lidar_proj = nn.Conv2d(self.lidar.channels[self.lidar_stage - 1], d, 1)
+        self.image_grid = (_strided(cfg.image_hw[0]), _strided(cfg.image_hw[1]))
         rh, rw = cfg.raster_hw
-        self.lidar_grid = (_stride32(rh), _stride32(rw))
+        self.lidar_grid = (_strided(rh, cfg.lidar_stride), _strided(rw, cfg.lidar_stride))
         n_img, n_lid = self.image_grid[0] * self.image_grid[1], self.lidar_grid[0] * self.lidar_grid[1]
         self.image_pos = nn.Parameter(torch.randn(1, 1, n_img, d) * 0.02)  # shared by the cameras
         self.lidar_pos = nn.Parameter(torch.randn(1, n_lid, d) * 0.02)
@@ -111,7 +114,7 @@ class BEVEncoder(nn.Module):
         cam = self.image_proj(feats[3]).flatten(2).transpose(1, 2)  # (B*4, gh*gw, d)
         cam = cam.view(b, ncam, gh * gw, d) + self.image_pos + self.sensor_emb[:ncam, None, :]  # (B, 4, gh*gw, d)
         raster = rasterize_lidar(lidar.float(), self.cfg)  # (B, 3, RH, RW)
-        lid = self.lidar_proj(self.lidar.features(raster)[3]).flatten(2).transpose(1, 2)  # (B, lh*lw, d)
+        lid = self.lidar_proj(self.lidar.features(raster)[-1]).flatten(2).transpose(1, 2)  # (B, lh*lw, d)
         lid = lid + self.lidar_pos + self.sensor_emb[4]  # (B, lh*lw, d)
         n = self.cfg.n_tokens
         x = torch.cat([self.queries.expand(b, -1, -1), cam.flatten(1, 2), lid], dim=1)  # (B, n + 4*gh*gw + lh*lw, d)

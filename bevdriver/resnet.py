@@ -92,13 +92,26 @@ class ResNet(nn.Module):
         return nn.Sequential(*mods)
 
     def features(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """(B, C_in, H, W) -> the outputs of layer1..layer4: (B, channels[i], H/4, H/8, H/16, H/32 ...)."""
+        """(B, C_in, H, W) -> the outputs of layer1..layer4: (B, channels[i], H/4, H/8, H/16, H/32 ...);
+        a stage removed by :meth:`keep_stages` is skipped, with the ones after it."""
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))  # (B, c0, H/4, W/4)
         outs = []
         for layer in (self.layer1, self.layer2, self.layer3, self.layer4):
+            if layer is None:
+                break
             x = layer(x)  # (B, c_i, H/2^(i+2), W/2^(i+2))
             outs.append(x)
         return outs
+
+    def keep_stages(self, n: int) -> None:
+        """Keep the first ``n`` (1-4) stages only: a feature extractor of output stride 2^(n+1) (the
+        classifier, which reads the last stage, goes too)."""
+        if not 1 <= n <= 4:
+            raise ValueError(f"stages: expected 1..4, got {n!r}")
+        for i in range(n + 1, 5):
+            setattr(self, f"layer{i}", None)
+        if n < 4:
+            self.fc = None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.features(x)[-1]  # (B, c3, H/32, W/32)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -221,3 +223,20 @@ def test_the_calibrated_detection_loss_gives_p_occupied_where_the_balanced_one_f
 
     assert fitted(calibrated=True) == pytest.approx(0.1, abs=0.02)
     assert fitted(calibrated=False) > 0.9
+
+
+def test_lidar_tokens_come_from_the_stage_of_the_stride_asked_for():
+    # tiny's 80 x 80 raster: 3 x 3 LiDAR tokens at stride 32 (both presets'), 5 x 5 at 16, 10 x 10 at 8
+    assert TINY.encoder.lidar_stride == 32 and PAPER.encoder.lidar_stride == 32
+    rgb = torch.zeros(1, 4, 3, 96, 128, dtype=torch.uint8)
+    pts = torch.tensor([[[20.0, 15.0, 1.0, 0.9], [20.0, -15.0, 1.0, 0.9]]])  # two posts far ahead, left and right
+    for stride, grid, stages in ((32, (3, 3), 4), (16, (5, 5), 3), (8, (10, 10), 2)):
+        enc = BEVEncoder(dataclasses.replace(TINY.encoder, lidar_stride=stride)).eval()
+        assert enc.lidar_grid == grid and enc.lidar_pos.shape[1] == grid[0] * grid[1]
+        names = {n.split(".")[0] for n, _ in enc.lidar.named_parameters() if n.startswith("layer")}
+        assert names == {f"layer{i}" for i in range(1, stages + 1)}  # nothing built that no token reads
+        feats = enc.lidar.features(rasterize_lidar(pts, enc.cfg))
+        assert len(feats) == stages and tuple(feats[-1].shape[-2:]) == grid
+        assert enc(rgb, pts).shape == (1, 27, 128)
+    with pytest.raises(ValueError, match="encoder.lidar_stride"):
+        BEVDriverConfig.from_dict({"encoder": {"lidar_stride": 4}})
