@@ -28,7 +28,7 @@ class InstructionConfig:
     combine_gap_m: float = 25.0  # two manoeuvres this close are given as one two-step instruction
     follow_min_m: float = 60.0  # plain stretches at least this long get a "follow the road" instruction
     frequency: float = 1.0  # share of manoeuvres that get an instruction at all (ablation)
-    start_steps: int = 64  # "start driving" for the first 64 steps
+    start_steps: int = 64  # "start driving" for the first 64 steps (unless a manoeuvre's instruction is due)
     notice_steps: int = 80  # how long a notice stays
     light_notice_m: float = 40.0  # light changes within this distance give a notice
 
@@ -43,6 +43,7 @@ class InstructionConfig:
 
 
 PRESETS = {"langauto": InstructionConfig(), "no_mislead": InstructionConfig(misleading_prob=0.0)}
+FOLLOW_ROAD = ("Follow-02", "Follow-02d")  # "follow the road": asks for no manoeuvre
 
 
 @dataclass(frozen=True)
@@ -209,7 +210,10 @@ class Instructor:
         if step < self._mislead_until:
             m = self.misleading[self._mislead_index]
             return Shown(m.text, m.id, True, notice, notice_id, self._nav, self._mislead_index)
-        if self._nav < 0 or step < self.cfg.start_steps:  # "start driving" for the first steps
+        # "start driving" for the first steps, but never over a manoeuvre's instruction that is due: on a route
+        # that starts within lead_m of its first junction that instruction is due at once, and LMDrive's 64
+        # frames would hide it until the car is in (or through) the junction
+        if self._nav < 0 or (step < self.cfg.start_steps and self.timeline[self._nav].family in FOLLOW_ROAD):
             return Shown(self.start_text, self.start_id, False, notice, notice_id, -1)
         inst = self.timeline[self._nav]
         return Shown(inst.text, inst.id, False, notice, notice_id, self._nav)

@@ -1,10 +1,11 @@
+import dataclasses
 import random
 import re
 
 import pytest
 
 from langauto import language as L
-from langauto.instructions import PRESETS, InstructionConfig, Instructor, make_timeline
+from langauto.instructions import FOLLOW_ROAD, PRESETS, InstructionConfig, Instructor, make_timeline
 from langauto.routes import default_route_file, load_routes
 
 pytestmark = pytest.mark.sumo
@@ -97,3 +98,26 @@ def test_close_turns_become_one_two_step_instruction():
     two_step = [t for r in all_routes() for t in make_timeline(r, PRESETS["langauto"], 0)[0] if t.family == "Turn-06"]
     assert two_step and all(25 <= t.id <= 33 for t in two_step)
     assert all(", then " in t.text or " then " in t.text or "after" in t.text.lower() for t in two_step)
+
+
+def test_the_start_instruction_never_hides_a_manoeuvre_that_is_due():
+    # Town07_tiny_01 leaves a farm drive into a T-junction 7.5 m from its start: the turn is due at once
+    routes = {r.id: r for r in load_routes(default_route_file("tiny"))}
+    cfg = PRESETS["langauto"]
+    for rid in ("Town07_tiny_01", "Town02_tiny_00"):
+        route = routes[rid]
+        first = next(m for m in route.manoeuvres if m.option != "LANEFOLLOW")
+        assert first.start_s_m - route.start_s_m < cfg.lead_m
+        ins = Instructor(route, dataclasses.replace(cfg, misleading_prob=0.0), 0)
+        shown = ins.step(0, route.start_s_m, None)
+        assert shown.nav_index == 0 and shown.id != 60 and shown.text == ins.timeline[0].text
+    # a route whose first instruction is not due yet (or only says "follow the road") starts as LMDrive's
+    held = 0
+    for route in routes.values():
+        ins = Instructor(route, dataclasses.replace(cfg, misleading_prob=0.0), 0)
+        due = [t for t in ins.timeline if t.start_s_m <= route.start_s_m + 1.0]
+        if not due or all(t.family in FOLLOW_ROAD for t in due):
+            assert ins.step(0, route.start_s_m, None).id == 60
+            assert ins.step(cfg.start_steps - 1, route.start_s_m + 1.0, None).id == 60
+            held += 1
+    assert held >= 8  # most routes keep the 64 steps of "start driving"
