@@ -10,7 +10,7 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install -q -e '.[test,ray]'
 	touch $@
 
-.PHONY: install demo test bench clean train-tiny
+.PHONY: install demo test test-quick bench clean train-tiny
 install: $(BIN)/.installed
 
 demo: install
@@ -19,6 +19,9 @@ demo: install
 
 test: install
 	$(BIN)/python -m pytest -q
+
+test-quick: install  # the quick tier: pure and small-World tests, no training, no whole-tier runs
+	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: install
 	$(BIN)/python bench/sim_step.py

@@ -3,8 +3,8 @@
 One tiny route (Town10) is driven for ``--steps`` steps twice per rig, with the same seed and the
 same trivial sensors agent (it reads nothing and answers a constant control): once called directly
 in the route's process, once through :class:`langauto.agents.process.AgentProcess` (observation
-pickled over a socket pair, three doubles back). Each step renders the rig, builds the
-observation, asks the agent, checks the control and steps the World, as the runner does.
+pickled over a socket pair, three doubles back). Each step is the rollout's (``langauto.rollout``):
+it renders the rig, builds the observation, asks the agent, checks the control and steps the World.
 
 Prints per rig the per-step times, ``totals=`` (process step / in-process step) and ``ratio=``
 (the in-process step plus the boundary's extra time per agent call, over the in-process step: the
@@ -36,14 +36,12 @@ class ConstantAgent(Agent):
 
 
 def drive(route, rig: str, steps: int, boundary: bool) -> tuple[float, float]:
-    """(mean seconds per step, mean seconds of the agent call alone) over ``steps`` steps."""
-    from langauto.agents import check_control
-    from langauto.agents.process import AgentProcess, InProcessAgent
+    """(mean seconds per step, mean seconds of the agent call alone) over ``steps`` steps: the rollout's two
+    halves (``observe``: instruction and rendering; ``advance``: control check, World step, log) around the call."""
     from langauto.agents.base import RouteInfo
-    from langauto.instructions import Instructor
-    from langauto.runner import RunConfig, instruction_context, observation, scenario_for
-    from sumo_scenarios.sensors.render import Sensors
-    from sumo_scenarios.sensors.rig import PRESETS
+    from langauto.agents.process import AgentProcess, InProcessAgent
+    from langauto.rollout import Rollout, start_course
+    from langauto.runner import RunConfig, open_sensors, scenario_for
     from sumo_scenarios.sim import World
 
     cfg = RunConfig()
@@ -54,24 +52,23 @@ def drive(route, rig: str, steps: int, boundary: bool) -> tuple[float, float]:
     else:
         agent = InProcessAgent.__new__(InProcessAgent)  # ours, in-process, without the registry's name check
         agent.agent, agent.access, agent.needs_sensors, agent.name = ConstantAgent(), "sensors", True, "constant"
+        agent.last_waypoints = None
     with World(sc, route=route.edges, start_s_m=route.start_s_m) as world:
         st = world.start()
-        instructor = Instructor(route, cfg.instructions, sc.seed, instruction_context(world))
-        sensors = Sensors(world.files, PRESETS[rig], sc.weather, sc.seed)
+        course = start_course(world, route, 0, sc.seed, cfg.instructions)
+        ro = Rollout(world, st, course, sensors=open_sensors(world, sc, rig), ends=lambda *_: "",
+                     max_steps=steps + 1)
         agent.reset(RouteInfo(route.town, route.weather, "bench"))
-        agent.act(observation("sensors", 0, st, instructor.step(0, route.start_s_m, st),
-                              sensors.render(st, world.signal_states())))  # the first step is not timed
-        total = act = 0.0
-        for step in range(1, steps + 1):
-            t0 = time.perf_counter()
-            shown = instructor.step(step, route.start_s_m, st)
-            frame = sensors.render(st, world.signal_states())
-            obs = observation("sensors", step, st, shown, frame)
+        ro.advance(agent.act(ro.observe("sensors")))  # the first step is not timed
+        act = 0.0
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            obs = ro.observe("sensors")
             t1 = time.perf_counter()
-            control, _ = check_control(*agent.act(obs))
+            sent = agent.act(obs)
             act += time.perf_counter() - t1
-            st = world.step(control)
-            total += time.perf_counter() - t0
+            ro.advance(sent)
+        total = time.perf_counter() - t0
     agent.close()
     return total / steps, act / steps
 

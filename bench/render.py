@@ -1,6 +1,6 @@
 """Renderer benchmark: 200 frames of a Town10 scenario with traffic.
 
-1. Drives the scenario once (lane follower) and keeps each step's world state and signal states.
+1. Drives the scenario once (the baseline, through the rollout) and keeps each step's world state and signal states.
 2. Default rig (4 x 160x120 cameras, 32 x 360 LiDAR), one process: frames/s.
 3. LMDrive rig at 224x224 (4 cameras, 64 x 900 LiDAR), one process: frames/s, and the same rays
    cast straight through Embree (the static town and the frame's actors, every ray through
@@ -40,7 +40,9 @@ _SENSORS = None
 
 
 def record_states(frames: int):
-    from langauto.demo import LaneFollower
+    from langauto.agents import RouteInfo
+    from langauto.agents.process import InProcessAgent
+    from langauto.rollout import Rollout, scenario_course
     from sumo_scenarios import loads_scenario
     from sumo_scenarios.sim import World
 
@@ -48,10 +50,10 @@ def record_states(frames: int):
     out = []
     with World(sc) as world:
         st = world.start()
-        driver = LaneFollower(world.route_path)
-        for _ in range(frames):
-            st = world.step(driver.act(st))
-            out.append((st, world.signal_states()))
+        course = scenario_course(world)
+        ro = Rollout(world, st, course, hooks=[lambda t: out.append((t.after, world.signal_states()))],
+                     ends=lambda *_: "", max_steps=frames)
+        ro.run(InProcessAgent("baseline"), RouteInfo(sc.map_ref, sc.weather, "bench", course.framed.plan))
         return world.files, out
 
 

@@ -17,7 +17,8 @@ import json
 import sys
 from pathlib import Path
 
-from langauto.cli import guarded, out_file, positive_int
+from langauto.errors import guarded
+from langauto.options import out_file, positive_int
 
 
 def main(argv: list[str] | None = None) -> int:

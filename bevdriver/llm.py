@@ -140,7 +140,7 @@ def decoder_of(model):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from langauto.cli import guarded
+    from langauto.errors import guarded
 
     return guarded(_main, argv)
 

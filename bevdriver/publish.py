@@ -66,7 +66,7 @@ def publish(runs: Path, dest: Path, command: str, stage: str = "pipeline") -> Pa
 
 
 def main(argv: list[str] | None = None) -> int:
-    from langauto.cli import guarded
+    from langauto.errors import guarded
 
     return guarded(_main, argv)
 

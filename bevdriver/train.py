@@ -559,7 +559,7 @@ def plot_log(log_file: Path, png: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from langauto.cli import guarded
+    from langauto.errors import guarded
 
     return guarded(_main, argv)
 

@@ -191,7 +191,7 @@ def train_safety(cfg: SafetyTrainConfig, data: Path, init: Path, out: Path, rule
 
 
 def main(argv: list[str] | None = None) -> int:
-    from langauto.cli import guarded
+    from langauto.errors import guarded
 
     return guarded(_main, argv)
 

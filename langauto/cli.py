@@ -10,160 +10,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
-import re
 import sys
 from pathlib import Path
 
+from langauto.errors import InputError, UsageError, one_line, reported
+from langauto.options import (Parser, agent_name, agent_option, existing_dir, existing_file, map_ref, nonneg_float,
+                              nonneg_int, out_dir, out_file, positive_float, positive_int, run_dir, weather_name)
+
 MAX_REPS = 1000
 MAX_WORKERS = 256
-
-
-class UsageError(Exception):
-    """The command line is wrong (exit 2)."""
-
-
-class InputError(Exception):
-    """An input file or value is wrong (exit 1)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse, but a mistake is one line (``error: langauto run: argument --reps: ...``), not usage + error."""
-
-    def error(self, message):  # noqa: D102 - argparse's hook
-        raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
-
-
-# ------------------------------------------------------------------ option types (checked where parsed)
-def _number(kind, lo=None, hi=None, lo_open=False, what="a number"):
-    def parse(text: str):
-        try:
-            v = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-        if kind is float and not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-        if (lo is not None and (v <= lo if lo_open else v < lo)) or (hi is not None and v > hi):
-            rng = f"{'(' if lo_open else '['}{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}" + (
-                "]" if hi is not None else ")")
-            raise argparse.ArgumentTypeError(f"expected {what} in {rng}, got {text!r}")
-        return v
-
-    parse.__name__ = what  # argparse names the type in its own messages
-    return parse
-
-
-positive_int = lambda hi=None: _number(int, 0, hi, lo_open=True, what="an integer")  # noqa: E731
-nonneg_int = lambda hi=None: _number(int, 0, hi, what="an integer")  # noqa: E731
-positive_float = lambda hi=None: _number(float, 0, hi, lo_open=True, what="a number")  # noqa: E731
-nonneg_float = lambda hi=None: _number(float, 0, hi, what="a number")  # noqa: E731
-
-
-def weather_name(text: str) -> str:
-    from sumo_scenarios.weather import WEATHERS
-
-    if text not in WEATHERS:
-        raise argparse.ArgumentTypeError(f"unknown weather {text!r}: expected one of {', '.join(WEATHERS)}")
-    return text
-
-
-def map_ref(text: str) -> str:
-    """A town name, or an existing .net.xml / .xodr file of that kind (checked, not built)."""
-    from towns import BuildError, check_map_ref
-
-    try:
-        return check_map_ref(text)
-    except BuildError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def existing_file(text: str) -> str:
-    p = Path(text)
-    if not text or not p.exists():
-        raise argparse.ArgumentTypeError(f"{text!r}: no such file")
-    if p.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: is a folder, expected a file")
-    if not os.access(p, os.R_OK):
-        raise argparse.ArgumentTypeError(f"{text}: not readable")
-    return text
-
-
-def existing_dir(text: str) -> str:
-    p = Path(text)
-    if not text or not p.is_dir():
-        raise argparse.ArgumentTypeError(f"{text!r}: no such folder")
-    return text
-
-
-def _writable_place(p: Path) -> None:
-    """The nearest existing folder at or above ``p`` must be a writable folder (``p`` is made there)."""
-    probe = p
-    while not probe.exists():
-        if probe.parent == probe:
-            break
-        probe = probe.parent
-    if not probe.is_dir():
-        raise argparse.ArgumentTypeError(f"{p}: cannot be made: {probe} is a file, not a folder")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise argparse.ArgumentTypeError(f"{p}: cannot be written: {probe} is not writable")
-
-
-def out_dir(text: str) -> str:
-    """A folder to write into: an existing writable folder, or one that can be made."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("expected a folder, got an empty name")
-    p = Path(text)
-    if p.exists() and not p.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: is a file, expected a folder")
-    _writable_place(p)
-    return text
-
-
-def out_file(*suffixes: str):
-    def parse(text: str) -> str:
-        if not text.strip():
-            raise argparse.ArgumentTypeError("expected a file name, got an empty one")
-        p = Path(text)
-        if p.is_dir():
-            raise argparse.ArgumentTypeError(f"{text}: is a folder, expected a file name")
-        if suffixes and p.suffix.lower() not in suffixes:
-            raise argparse.ArgumentTypeError(f"{text}: expected a file ending in {' or '.join(suffixes)}")
-        _writable_place(p)
-        return text
-
-    parse.__name__ = "file"
-    return parse
-
-
-def agent_name(text: str) -> str:
-    from langauto.agents import agent_spec
-
-    try:
-        agent_spec(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return text
-
-
-def agent_option(text: str) -> tuple[str, object]:
-    """KEY=VALUE (VALUE read as JSON when it parses, else as a string)."""
-    key, sep, value = text.partition("=")
-    if not sep or not key.isidentifier():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY a Python name, got {text!r}")
-    try:
-        return key, json.loads(value)
-    except json.JSONDecodeError:
-        return key, value
-    except RecursionError:
-        raise argparse.ArgumentTypeError(f"VALUE nested too deep in {text[:40]!r}...") from None
-
-
-def run_dir(text: str) -> str:
-    existing_dir(text)
-    if not (Path(text) / "results.jsonl").is_file():
-        raise argparse.ArgumentTypeError(f"{text}: no results.jsonl (not a langauto run folder)")
-    return text
 
 
 def check_agent_importable(name: str) -> None:
@@ -209,15 +65,7 @@ def check_agent_starts(cfg) -> None:
                          f"{(exc.detail.strip().splitlines() or ['(no message)'])[0]}") from None  # not its traceback
     except Exception as exc:  # one of ours, built in this process
         raise UsageError(f"langauto run: the agent {cfg.agent!r} does not start: {type(exc).__name__}: "
-                         f"{_one_line(exc)}") from None
-
-
-def _one_line(text: str) -> str:
-    lines = [ln.strip() for ln in str(text).splitlines() if ln.strip()]
-    if any(ln.startswith("Original Traceback") for ln in lines):  # torch's DataLoader re-raises a worker's error
-        starts = [k for k, ln in enumerate(lines) if re.match(r"[A-Za-z_.]+(Error|Exception): ", ln)]
-        lines = lines[starts[-1]:] if starts else lines[-1:]  # with its traceback: keep the error itself
-    return "; ".join(lines) or "(no message)"
+                         f"{one_line(exc)}") from None
 
 
 def _towns_build(args) -> int:
@@ -322,17 +170,17 @@ def _scenario_check(args) -> int:
         try:
             sc = load_scenario(f)
         except ScenarioError as exc:
-            print(f"error: {_one_line(exc)}", file=sys.stderr)
+            print(f"error: {one_line(exc)}", file=sys.stderr)
             bad += 1
             continue
         except Exception as exc:  # an unforeseen failure on one file must not leave the others unchecked
             if args.debug:
                 traceback.print_exc()
-            print(f"error: {f}: {_one_line(f'{type(exc).__name__}: {exc}')}", file=sys.stderr)
+            print(f"error: {f}: {one_line(f'{type(exc).__name__}: {exc}')}", file=sys.stderr)
             bad += 1
             continue
         for w in sc.warnings:
-            print(f"warning: {_one_line(w)}", file=sys.stderr)
+            print(f"warning: {one_line(w)}", file=sys.stderr)
         kinds = ", ".join(e.kind for e in sc.events) or "no events"
         print(f"ok: {f}: {sc.map_ref}, seed {sc.seed}, {sc.duration_s:.0f} s, {kinds}"
               + (f" ({len(sc.warnings)} warning{'s' if len(sc.warnings) > 1 else ''})" if sc.warnings else ""))
@@ -344,7 +192,7 @@ def _scenario_check(args) -> int:
 def _demo(args) -> int:
     from langauto.demo import main as demo_main
 
-    demo_main(Path(args.scenario) if args.scenario else None, Path(args.record) if args.record else None)
+    demo_main(Path(args.scenario) if args.scenario else None, Path(args.record) if args.record else None, args.agent)
     return 0
 
 
@@ -536,10 +384,10 @@ def _collect(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
-    common = _Parser(add_help=False)
+    common = Parser(add_help=False)
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help="print the traceback of an error")
-    p = _Parser(prog="langauto", description="LangAuto on SUMO", formatter_class=fmt, parents=[common])
+    p = Parser(prog="langauto", description="LangAuto on SUMO", formatter_class=fmt, parents=[common])
     sub = p.add_subparsers(dest="command", required=True)
     kw = {"formatter_class": fmt, "parents": [common]}
 
@@ -655,7 +503,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("files", nargs="+")
     c.set_defaults(func=_scenario_check)
 
-    d = sub.add_parser("demo", help="drive a lane-following ego through a scenario and summarise", **kw)
+    d = sub.add_parser("demo", help="drive the baseline (or the expert) through a scenario and summarise", **kw)
+    d.add_argument("--agent", choices=["baseline", "expert"], default="baseline",
+                   help="who drives the scenario's ego route (through the rollout, as in langauto run)")
     d.add_argument("--scenario", type=existing_file,
                    help="a scenario TOML (default: sumo_scenarios/library/demo_town01.toml)")
     d.add_argument("--record", type=out_file(".rrd"),
@@ -664,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", help="a contact sheet of all sensors at one moment of a scenario", **kw)
     r.add_argument("--town", type=map_ref, help="a town or .net.xml/.xodr map (default Town01 without --scenario)")
-    r.add_argument("--scenario", type=existing_file, help="a scenario TOML; the lane follower drives its ego")
+    r.add_argument("--scenario", type=existing_file, help="a scenario TOML; the baseline drives its ego")
     r.add_argument("--weather", type=weather_name, help="a weather preset, e.g. HardRainNight (default: the scenario's)")
     r.add_argument("--step", type=nonneg_int(36000), default=50,
                    help="how many 0.1 s steps to drive before the picture (at most the scenario's duration)")
@@ -686,46 +536,6 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
 
     return reported(command, debug)
-
-
-def guarded(body, argv: list[str] | None = None) -> int:
-    """``reported(lambda: body(argv))`` for another tool's entry point (``bevdriver``): ``--debug`` anywhere in
-    argv asks for tracebacks and is taken out before ``body`` parses the rest."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return reported(lambda: body([a for a in argv if a != "--debug"]), "--debug" in argv)
-
-
-def reported(command, debug: bool = False) -> int:
-    """Run ``command()`` (returns the exit code); whatever it raises ends in one ``error:`` line on stderr:
-    exit 2 for usage, 1 for input (files, values) and for our own bugs (with --debug: the traceback too)."""
-    import traceback
-
-    from sumo_scenarios.scenario import ScenarioError
-    from towns import BuildError
-
-    try:
-        return command()
-    except UsageError as exc:
-        if debug:
-            traceback.print_exc()
-        print(f"error: {_one_line(exc)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        return 130
-    except (ScenarioError, BuildError, InputError, ValueError, OSError, RuntimeError) as exc:
-        if debug:
-            traceback.print_exc()
-        text = str(exc) if isinstance(exc, (ScenarioError, BuildError, InputError, ValueError)) else \
-            f"{type(exc).__name__}: {exc}"
-        print(f"error: {_one_line(text)}", file=sys.stderr)
-        return 1
-    except Exception as exc:  # a bug on our side: still one line unless asked for the traceback
-        if debug:
-            traceback.print_exc()
-        print(f"error: internal error ({type(exc).__name__}: {_one_line(exc)}); run with --debug for the "
-              "traceback", file=sys.stderr)
-        return 1
 
 
 if __name__ == "__main__":

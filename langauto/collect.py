@@ -43,12 +43,13 @@ from pathlib import Path
 import numpy as np
 
 from langauto import dataset as D
-from langauto.agents import Observation, RouteInfo
-from langauto.agents.expert import ExpertAgent
+from langauto.agents import RouteInfo
 from langauto.instructions import Instructor
-from langauto.metrics import deviated, passed_waypoints
+from langauto.metrics import deviated
+from langauto.pool import Task, run_pool
+from langauto.rollout import Course, Rollout, Tick, start_course
 from langauto.routes import Route
-from langauto.runner import RunConfig, instruction_context, route_frame, scenario_for
+from langauto.runner import RunConfig, scenario_for
 from sumo_scenarios.ego import Control
 from sumo_scenarios.sensors.labels import to_ego
 from sumo_scenarios.weather import weather_id
@@ -70,6 +71,14 @@ class CollectConfig:
     misleading_clip_frames: tuple[int, int] = (32, 160)
     max_frames: int = 3000  # per episode
     max_stopped_s: float = 60.0  # an episode ends after standing this long (a jam teaches nothing more)
+
+    def to_dict(self) -> dict:
+        """Plain data (a pool task's arguments); ``from_dict`` gives the same config back."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CollectConfig":
+        return cls(**{**d, "misleading_clip_frames": tuple(d["misleading_clip_frames"])})
 
 
 def _road_option(route: Route, s: float) -> str:
@@ -100,7 +109,7 @@ def _measurements(st, control: Control, expert: Control, route: Route, progress_
     }
 
 
-def _actors(st, signals: dict[str, str]) -> dict:
+def _actors(st) -> dict:
     e = st.ego
     out = {"vehicles": [], "walkers": [], "lights": []}
     for a in st.actors:
@@ -129,12 +138,97 @@ def write_frame_record(folder: Path, frame, meas: dict, actors: dict) -> None:
     D.write_frame(folder, files)
 
 
+class DisturbedExpert:
+    """The collector's driver: the privileged expert, with a steering disturbance added now and then.
+
+    ``intended`` is the expert's own answer for the last step (what the dataset records as the
+    control); ``disturbed`` says whether a disturbance was added to it. The disturbances are drawn
+    from their own seeded stream (``{seed}:disturbances``).
+    """
+
+    access, needs_sensors, name = "privileged", False, "expert"
+
+    def __init__(self, cfg: CollectConfig, seed: int):
+        from langauto.agents.process import InProcessAgent
+        from sumo_scenarios.sim import DT_S
+
+        self.expert, self.cfg, self.dt_s = InProcessAgent("expert"), cfg, DT_S
+        self.rng = random.Random(f"{seed}:disturbances")
+        self.next_at = max(1, int(self.rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S))
+        self.until, self.size = -1, 0.0
+        self.intended: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.disturbed = False
+        self.last_waypoints = None
+
+    @property
+    def cruise_mps(self) -> float:
+        return self.expert.agent.cruise_mps
+
+    def reset(self, info) -> None:
+        self.expert.reset(info)
+
+    def act(self, obs) -> tuple[float, float, float]:
+        self.intended = self.expert.act(obs)
+        step, cfg = obs.step, self.cfg
+        if step == self.next_at:
+            self.until = step + int(cfg.disturb_s / self.dt_s)
+            self.size = self.rng.choice([-1.0, 1.0]) * cfg.disturb_steer
+            if cfg.disturb_min_fraction < 1.0:  # (the default draws nothing more)
+                self.size *= self.rng.uniform(cfg.disturb_min_fraction, 1.0)
+            self.next_at = step + max(1, int(self.rng.uniform(0.5, 1.5) * cfg.disturb_every_s / self.dt_s))
+        on = step < self.until
+        self.disturbed = on and self.size != 0.0
+        steer, throttle, brake = self.intended
+        return (steer + self.size, throttle, brake) if on else self.intended
+
+
+def collection_end(max_stopped_s: float):
+    """The collector's route-end rule: the route's end reached, standing ``max_stopped_s``, or off the route."""
+    from sumo_scenarios.sim import DT_S
+
+    def ends(waypoints: np.ndarray, passed: int, rec, slow_steps: int) -> str:
+        if passed >= len(waypoints) - 2:
+            return "completed"
+        if slow_steps * DT_S > max_stopped_s:
+            return "stopped"
+        if deviated(waypoints, passed, np.array([rec.x_m, rec.y_m])):
+            return "route_deviation"
+        return ""
+
+    return ends
+
+
+class FrameWriter:
+    """The rollout hook that writes each frame folder once its 50 future positions are known."""
+
+    def __init__(self, ep_dir: Path, course: Course, world, driver: DisturbedExpert):
+        self.ep_dir, self.route, self.path, self.driver = ep_dir, course.route, world.route_path, driver
+        self.wp_s = course.framed.waypoint_s_m
+        self.route_s, self.passed = course.route.start_s_m, 0  # the centreline position and progress so far
+        self.pending: list[tuple] = []  # frames waiting for their future waypoints
+        self.shown: list = []  # what each frame showed (the clips come from it)
+
+    def __call__(self, t: Tick) -> None:
+        self.shown.append(t.shown)
+        progress = float(self.wp_s[min(self.passed, len(self.wp_s) - 1)])  # where the step started
+        meas = _measurements(t.state, Control(*t.sent), Control(*self.driver.intended), self.route, progress,
+                             t.frame, self.driver.cruise_mps)
+        meas["disturbed"] = self.driver.disturbed
+        self.route_s = on_route(meas, self.path.xy, self.path.s_m, self.route_s)
+        self.pending.append((t.step, t.frame, meas, _actors(t.state)))
+        self.passed = t.passed
+        _flush(self.pending, self.ep_dir, self.path, final=False)
+
+    def close(self) -> None:
+        _flush(self.pending, self.ep_dir, self.path, final=True)
+
+
 def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfig(),
                   run_cfg: RunConfig = RunConfig(), split: str = "train") -> dict:
     """Drive and record one route; returns its episode summary. Skips a route already complete."""
     from sumo_scenarios.sensors.render import Sensors
     from sumo_scenarios.sensors.rig import PRESETS
-    from sumo_scenarios.sim import DT_S, World
+    from sumo_scenarios.sim import World
 
     ep_dir = Path(out_dir) / route.id
     done = ep_dir / "episode.json"
@@ -144,53 +238,24 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
         shutil.rmtree(ep_dir)  # a half-written episode is collected again from the start
     (ep_dir / D.FRAMES_DIR).mkdir(parents=True)
     sc = scenario_for(route, 0, run_cfg)
-    rng = random.Random(f"{sc.seed}:disturbances")
     t0 = time.perf_counter()
     with World(sc, route=route.edges, start_s_m=route.start_s_m) as world:
         st = world.start()
-        framed = route_frame(world, route)
-        waypoints, wp_s = framed.waypoints, framed.waypoint_s_m
-        expert = ExpertAgent()
-        expert.reset(RouteInfo(route.town, route.weather, "", framed.plan))
-        instructor = Instructor(route, run_cfg.instructions, sc.seed, instruction_context(world))
-        sensors = Sensors(world.files, PRESETS[cfg.rig], sc.weather, sc.seed)
-        pending: list[tuple] = []  # frames waiting for their future waypoints
-        shown_log, passed, disturb_until, disturb = [], 0, -1, 0.0
-        next_disturb = max(1, int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S))
-        n_frames, stopped = 0, 0
-        path, route_s = world.route_path, route.start_s_m
-        for step in range(cfg.max_frames):
-            progress = float(wp_s[min(passed, len(wp_s) - 1)])
-            shown = instructor.step(step, progress, st)
-            shown_log.append(shown)
-            frame = sensors.render(st, world.signal_states())
-            intended = expert.act(Observation(step, st.time_s, st.ego.speed_mps, shown.text, shown.notice,
-                                              instruction_id=shown.id, state=st))
-            if step == next_disturb:
-                disturb_until = step + int(cfg.disturb_s / DT_S)
-                disturb = rng.choice([-1.0, 1.0]) * cfg.disturb_steer
-                if cfg.disturb_min_fraction < 1.0:  # (the default draws nothing more: its collections stay as they were)
-                    disturb *= rng.uniform(cfg.disturb_min_fraction, 1.0)
-                next_disturb = step + max(1, int(rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S))
-            applied = dataclasses.replace(intended, steer=intended.steer + disturb) if step < disturb_until else intended
-            meas = _measurements(st, applied, intended, route, progress, frame, expert.cruise_mps)
-            meas["disturbed"] = step < disturb_until and disturb != 0.0
-            route_s = on_route(meas, path.xy, path.s_m, route_s)
-            pending.append((step, frame, meas, _actors(st, world.signal_states())))
-            st = world.step(applied)
-            passed = passed_waypoints(waypoints, np.array([st.ego.x_m, st.ego.y_m]), passed)
-            _flush(pending, ep_dir, path, final=False)
-            n_frames += 1
-            stopped = stopped + 1 if st.ego.speed_mps < 0.1 else 0
-            if passed >= len(waypoints) - 2 or stopped * DT_S > cfg.max_stopped_s or deviated(
-                    waypoints, passed, np.array([st.ego.x_m, st.ego.y_m])):
-                break
-        _flush(pending, ep_dir, path, final=True)
-    clips = _clips(instructor, shown_log, cfg, route_done=passed >= len(waypoints) - 2)
+        course = start_course(world, route, 0, sc.seed, run_cfg.instructions)
+        driver = DisturbedExpert(cfg, sc.seed)
+        writer = FrameWriter(ep_dir, course, world, driver)
+        ro = Rollout(world, st, course, sensors=Sensors(world.files, PRESETS[cfg.rig], sc.weather, sc.seed),
+                     hooks=[writer], ends=collection_end(cfg.max_stopped_s), max_steps=cfg.max_frames)
+        trace = ro.run(driver, RouteInfo(route.town, route.weather, "", course.framed.plan))
+        if course.log.termination not in ("completed", "stopped", "route_deviation", "timeout"):
+            raise RuntimeError(f"{route.id}: {course.log.termination}: {course.log.crash}\n{trace}")
+    n_frames = len(course.log.steps)
+    completed = ro.passed >= len(course.framed.waypoints) - 2
+    clips = _clips(course.instructor, writer.shown, cfg, route_done=completed)
     (ep_dir / "clips.json").write_text(json.dumps(clips, indent=1))
     summary = {"route_id": route.id, "town": route.town, "weather": route.weather, "split": split,
                "frames": n_frames, "clips": len(clips["clips"]), "seconds": round(time.perf_counter() - t0, 2),
-               "completed": passed >= len(waypoints) - 2, "format": FORMAT, "disturbances": disturbances(cfg)}
+               "completed": completed, "format": FORMAT, "disturbances": disturbances(cfg)}
     done.write_text(json.dumps(summary, indent=1))
     return summary
 
@@ -339,7 +404,7 @@ def write_index(out_dir: Path) -> list[dict]:
 
 def _collect_child(route_d: dict, out_dir: str, cfg_d: dict, split: str) -> dict:
     route = Route.from_dict(route_d)
-    cfg = CollectConfig(**{**cfg_d, "misleading_clip_frames": tuple(cfg_d["misleading_clip_frames"])})
+    cfg = CollectConfig.from_dict(cfg_d)
     try:
         return collect_route(route, Path(out_dir), cfg, split=split)
     except Exception as exc:  # one route's failure does not stop the collection
@@ -347,14 +412,9 @@ def _collect_child(route_d: dict, out_dir: str, cfg_d: dict, split: str) -> dict
 
 
 def collect(routes: list[Route], out_dir: Path, cfg: CollectConfig = CollectConfig(), workers: int = 1,
-            split: str = "train", progress: bool = True) -> list[dict]:
-    """Collect every route not yet complete in ``out_dir``, each in a fresh process."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    from langauto.runner import single_threaded_children
-
-    single_threaded_children()
+            split: str = "train", progress: bool = True, wall_timeout_s: float = 3600.0) -> list[dict]:
+    """Collect every route not yet complete in ``out_dir``, each in a fresh process of the pool (one
+    that dies or runs past ``wall_timeout_s`` is that route's failure, in ``failed.json``)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     for done in sorted(out_dir.glob("*/episode.json")):  # a resumed collection must not mix two recorders' data
@@ -371,17 +431,17 @@ def collect(routes: list[Route], out_dir: Path, cfg: CollectConfig = CollectConf
         from tqdm import tqdm
 
         bar = tqdm(total=len(todo), desc="collect", unit="route")
-    ctx = multiprocessing.get_context("spawn")
     failures = []
-    with ProcessPoolExecutor(max(1, workers), mp_context=ctx, max_tasks_per_child=1) as pool:
-        futures = [pool.submit(_collect_child, r.as_dict(), str(out_dir), dataclasses.asdict(cfg), split)
-                   for r in todo]
-        for f in futures:
-            res = f.result()
-            if "failed" in res:
-                failures.append(res)
-            if bar is not None:
-                bar.update(1)
+
+    def done(_task: Task, res: dict) -> None:
+        if "failed" in res:
+            failures.append(res)
+        if bar is not None:
+            bar.update(1)
+
+    cfg_d = cfg.to_dict()
+    run_pool([Task((r.id,), _collect_child, (r.as_dict(), str(out_dir), cfg_d, split)) for r in todo], workers,
+             wall_timeout_s, done, lambda task, why, _wall_s: {"route_id": task.key[0], "failed": why})
     if bar is not None:
         bar.close()
     if failures:

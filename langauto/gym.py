@@ -3,10 +3,10 @@
 ``reset(seed=...)`` picks one of the benchmark routes and a scenario seed from the env's generator,
 starts the World and returns the first observation; ``step((steer, throttle, brake))`` drives one
 0.1 s step. It is ``langauto run``'s loop cut at the agent: the same World, route frame, instruction
-timeline, observation fields, control check, episode log and metrics (``langauto.runner``'s
-``start_route``, ``observation``, ``checked_control``, ``step_record``, ``route_end``, ``finish_log``
-and ``RunningScore``), so a finished episode's score is what ``langauto rescore`` computes from
-its log (tested).
+timeline, observation fields, control check, episode log and metrics: the env holds a
+``langauto.rollout.Rollout`` and calls its two halves (``observe``, ``advance``) where ``langauto
+run`` calls ``Rollout.run``, so a finished episode's score is what ``langauto rescore`` computes
+from its log (tested).
 
 - **Observations** (a ``Dict``) at the access level asked for: ``speed_mps``, ``instruction`` and
   ``notice`` (``Text``, exactly as shown) and, with ``sensors`` (the default), ``cameras``
@@ -48,10 +48,10 @@ from gymnasium import spaces
 from langauto.agents.process import AgentFailure
 from langauto.episode import EpisodeWriter, compress
 from langauto.instructions import PRESETS as INSTRUCTION_PRESETS
-from langauto.metrics import passed_waypoints
+from langauto.metrics import RunningScore
+from langauto.rollout import Rollout, Tick, start_course
 from langauto.routes import DEFAULT_COUNTS, default_route_file, load_routes
-from langauto.runner import (RunConfig, RunningScore, checked_control, episode_paths, finish_log, observation,
-                             open_sensors, route_end, row_meta, scenario_for, start_route, step_record)
+from langauto.runner import RunConfig, episode_paths, finish_log, open_sensors, row_meta, scenario_for
 from sumo_scenarios.sim import World
 
 CHARSET = string.ascii_letters + string.digits + string.punctuation + " "  # every instruction and notice
@@ -92,7 +92,7 @@ class LangAutoEnv(gym.Env):
                              pedestrians=pedestrians, rig=rig, route_seed=route_seed)
         self.out_dir = Path(out_dir) if out_dir else None
         self.episodes = 0
-        self._world = self._writer = self._tmp = None
+        self._world = self._writer = self._tmp = self._ro = None
         self._done = True
         self.action_space = spaces.Box(np.array([-1.0, 0.0, 0.0], np.float32), np.array([1.0, 1.0, 1.0], np.float32),
                                        dtype=np.float32)  # steer (+ right), throttle, brake
@@ -123,8 +123,7 @@ class LangAutoEnv(gym.Env):
 
     def _obs(self, step: int) -> dict:
         """The runner's Observation for this step, as the space's plain arrays."""
-        st, shown, frame = self._st, self._shown, self._frame
-        o = observation(self.access, step, st, shown, frame)
+        o = self._observed
         out = {"speed_mps": np.array([min(max(o.speed_mps, 0.0), SPEED_MAX_MPS)], np.float32),
                "instruction": o.instruction[:MAX_TEXT], "notice": o.notice[:MAX_TEXT]}
         if self.sensors:
@@ -161,61 +160,47 @@ class LangAutoEnv(gym.Env):
             self._tmp = tempfile.TemporaryDirectory(prefix="langauto-gym-")
             log_path = Path(self._tmp.name) / "episode.jsonl"
         self._world = World(sc, route=route.edges, start_s_m=route.start_s_m)
-        self._st = self._world.start()
-        self._started = start_route(self._world, route, rep, sc, self.cfg)
-        log = self._started.log
+        st = self._world.start()
+        course = start_course(self._world, route, rep, sc.seed, self.cfg.instructions)
         self._meta = {**row_meta(route, rep, self.cfg, self.access, "in-process"), "seed": sc.seed}
-        self._writer = EpisodeWriter(log_path, log, self._meta)
+        self._writer = EpisodeWriter(log_path, course.log, self._meta)
         self._log_path, self._route, self._rep = log_path, route, rep
-        self._score = RunningScore(log, self._started.framed.waypoints)
-        self._sensors = open_sensors(self._world, sc, self.cfg.rig) if self.sensors or self.render_mode else None
-        self._passed, self._slow, self._step, self._prev = 0, 0, 0, 0.0
+        self._score, self._new = RunningScore(course.log, course.framed.waypoints), []
+        sensors = open_sensors(self._world, sc, self.cfg.rig) if self.sensors or self.render_mode else None
+        self._ro = Rollout(self._world, st, course, sensors=sensors, hooks=[self._log_step])
+        self._prev = 0.0
         self._done = False
-        self._next()
+        self._observed = self._ro.observe(self.access)
         return self._obs(0), {"route_id": route.id, "town": route.town, "weather": route.weather, "seed": sc.seed}
 
-    def _next(self) -> None:
-        """What the next step shows: the instruction (the runner's order: before the agent acts) and the frame."""
-        wp_s = self._started.framed.waypoint_s_m
-        self._shown = self._started.instructor.step(self._step, float(wp_s[min(self._passed, len(wp_s) - 1)]),
-                                                    self._st)
-        self._frame = self._sensors.render(self._st, self._world.signal_states()) if self._sensors else None
+    def _log_step(self, t: Tick) -> None:
+        """The rollout's hook: the episode log's line written, the running score updated."""
+        self._writer.step(t.record)
+        self._new = self._score.update(t.passed, t.end == "completed")
 
     def step(self, action):
         if self._done:
             raise RuntimeError("LangAutoEnv.step: the episode is over (or another env took the simulator): reset()")
-        log, waypoints = self._started.log, self._started.framed.waypoints
+        log = self._ro.log
         sent = tuple(float(v) for v in np.asarray(action, dtype=np.float64).reshape(-1)[:3])
-        end, new = "", []
+        self._new = []
         try:
-            control = checked_control(sent)
+            end = self._ro.advance(sent).end
         except AgentFailure as exc:
             log.termination, log.crash = exc.kind, exc.detail[:300]
             end = exc.kind
-        if not end:
-            self._st = self._world.step(control)
-            self._passed = passed_waypoints(waypoints, np.array([self._st.ego.x_m, self._st.ego.y_m]), self._passed)
-            rec = step_record(self._st, self._shown, sent, control, waypoints, self._passed)
-            log.steps.append(rec)
-            self._writer.step(rec)
-            self._slow = self._slow + 1 if self._st.ego.speed_mps < 0.1 else 0
-            end = route_end(waypoints, self._passed, rec, self._slow)
-            if not end and len(log.steps) >= self._started.max_steps:
-                end = "timeout"
-            new = self._score.update(self._passed, end == "completed")
-        self._step += 1
+            self._ro.step_index += 1
         score = self._score
         info = {"rc": score.rc, "is": score.is_, "ds": score.ds, "off_route_pct": score.off_pct,
-                "infractions": _counts(score.found), "new_infractions": [i.kind for i in new]}
+                "infractions": _counts(score.found), "new_infractions": [i.kind for i in self._new]}
         ds = score.ds / 100.0
         if end:
-            log.termination = end
             row, _log = finish_log(self._writer, log, self._log_path, time.perf_counter() - self._t0)
             self._keep(row)
             info.update(result=row, rc=row["rc"], ds=row["ds"], **{"is": row["is"]})
             ds = row["ds"] / 100.0
-        self._next()
-        obs = self._obs(self._step)
+        self._observed = self._ro.observe(self.access)
+        obs = self._obs(self._ro.step_index)
         reward, self._prev = float(ds - self._prev), ds
         if end:
             self._done = True
@@ -223,17 +208,19 @@ class LangAutoEnv(gym.Env):
         return obs, reward, bool(end and end != "timeout"), end == "timeout", info
 
     def render(self):
-        if self.render_mode != "rgb_array" or self._frame is None:
+        if self.render_mode != "rgb_array" or self._ro is None:
             return None
         from langauto.video import Hud, RouteVideo
         from sumo_scenarios.sensors.rig import PRESETS
 
-        log = self._started.log
+        if self._ro.frame is None:
+            return None
+        log, st, shown = self._ro.log, self._ro.state, self._ro.shown
         rec = log.steps[-1] if log.steps else None
-        hud = Hud(self._st.time_s, self._st.ego.speed_mps, *(rec.applied if rec else (0.0, 0.0, 0.0)),
-                  self._shown.text, self._shown.notice, self._shown.misleading, self._score.rc, self._score.is_,
+        hud = Hud(st.time_s, st.ego.speed_mps, *(rec.applied if rec else (0.0, 0.0, 0.0)),
+                  shown.text, shown.notice, shown.misleading, self._score.rc, self._score.is_,
                   self._score.ds, (), f"{self._route.id}")
-        return RouteVideo(Path("unused.mp4")).compose_sensors(self._frame, hud, None, PRESETS[self.cfg.rig])
+        return RouteVideo(Path("unused.mp4")).compose_sensors(self._ro.frame, hud, None, PRESETS[self.cfg.rig])
 
     def close(self):
         self._close_world()

@@ -275,3 +275,37 @@ def evaluate(log: EpisodeLog) -> RouteResult:
                        {k: v / km for k, v in counts.items()}, shown, complied, controls_clamped(log),
                        dict(sorted(classes.items())), instruction_following(log),
                        [{"kind": i.kind, "step": i.step, "other": i.other} for i in found])
+
+
+class RunningScore:
+    """RC, IS and DS of the episode so far, after each step: evaluate()'s formula on the log up to now.
+
+    Built from the metrics' own functions; infractions and off-route driving are recomputed only on
+    steps that can change them (a contact, a red light, near a stop line, off the route's edges), so
+    the update after a finished log's last step gives evaluate()'s rc, is and ds (tested).
+    """
+
+    def __init__(self, log: EpisodeLog, waypoints: np.ndarray):
+        self.log, self.waypoints = log, waypoints
+        self.own = set(log.route_edges)
+        self.found: list[Infraction] = []
+        self.off_pct = 0.0
+        self.rc, self.is_, self.ds = 0.0, 1.0, 0.0
+
+    def update(self, passed: int, completed: bool) -> list[Infraction]:
+        """After ``log.steps`` grew by a step at progress ``passed``: the infractions counted at it."""
+        rec = self.log.steps[-1]
+        new: list[Infraction] = []
+        if rec.collisions or rec.red_lights or any(line - 5 <= passed <= line + 5 for line in self.log.stop_lines):
+            before = {(i.kind, i.step, i.other) for i in self.found}
+            self.found = infractions(self.log)
+            new = [i for i in self.found if (i.kind, i.step, i.other) not in before]
+        if rec.edge_id not in self.own:
+            self.off_pct = off_route_pct(self.log)
+        is_ = 1.0
+        for inf in self.found:
+            is_ *= PENALTY[inf.kind]
+        self.is_ = is_ * (1.0 - self.off_pct / 100.0)
+        self.rc = 100.0 if completed else (completion_pct(self.waypoints, passed) if len(self.waypoints) > 1 else 0.0)
+        self.ds = self.rc * self.is_
+        return new

@@ -1,4 +1,4 @@
-"""``langauto render``: drive a scenario with the lane follower to a moment and draw its contact sheet.
+"""``langauto render``: drive a scenario with the baseline to a moment and draw its contact sheet.
 
 Also drives a whole run with sensors on and records it (``--record run.rrd``).
 """
@@ -8,7 +8,9 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from langauto.demo import LaneFollower
+from langauto.agents import RouteInfo
+from langauto.agents.process import InProcessAgent
+from langauto.rollout import Rollout, scenario_course
 from sumo_scenarios.scenario import Scenario, ScenarioError, load_scenario, loads_scenario
 from sumo_scenarios.sensors.render import SensorFrame, Sensors
 from sumo_scenarios.sensors.rig import PRESETS
@@ -62,9 +64,9 @@ def scenario_for(town: str | None, scenario: str | None, weather: str | None) ->
     return sc.replace(weather=weather) if weather else sc
 
 
-def drive(sc: Scenario, steps: int, rig: str = "default", record: Path | None = None,
-          every: int = 1) -> SensorFrame:
-    """Run ``steps`` steps with the lane follower; render (and record) every ``every`` steps; last frame."""
+def drive(sc: Scenario, steps: int, rig: str = "default", record: Path | None = None) -> SensorFrame:
+    """Run ``steps`` steps with the baseline (with ``record``, every state rendered and recorded, the last one
+    too); the sensor frame of the state they lead to."""
     recorder = None
     if record is not None:
         from sumo_scenarios.sensors.record import Recorder
@@ -73,19 +75,19 @@ def drive(sc: Scenario, steps: int, rig: str = "default", record: Path | None = 
     try:
         with World(sc) as world:
             st = world.start()
+            course = scenario_course(world)
             sensors = Sensors(world.files, PRESETS[rig], sc.weather, sc.seed)
-            driver = LaneFollower(world.route_path)
-            frame = None
-            for i in range(steps + 1):
-                last = i == steps
-                if recorder is not None or last:
-                    if last or i % every == 0:
-                        frame = sensors.render(st, world.signal_states())
-                        if recorder is not None:
-                            recorder.log(st, frame)
-                if last:
-                    break
-                st = world.step(driver.act(st))
+            hooks = [lambda t: recorder.log(t.state, t.frame)] if recorder is not None else []
+            ro = Rollout(world, st, course, sensors=sensors if recorder is not None else None, hooks=hooks,
+                         ends=lambda *_: "", max_steps=max(steps, 1))  # exactly ``steps`` steps
+            if steps > 0:
+                trace = ro.run(InProcessAgent("baseline"), RouteInfo(sc.map_ref, sc.weather, "render",
+                                                                     course.framed.plan))
+                if course.log.termination == "crash":
+                    raise RuntimeError(f"{sc.source}: {course.log.crash}\n{trace}")
+            frame = sensors.render(ro.state, world.signal_states())
+            if recorder is not None:
+                recorder.log(ro.state, frame)
             return frame
     finally:
         if recorder is not None:

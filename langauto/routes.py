@@ -142,6 +142,14 @@ def manoeuvres(net_path: Path, edges: tuple[str, ...]) -> tuple[Manoeuvre, ...]:
     return tuple(filled)
 
 
+def scenario_route(name: str, map_ref: str, weather: str, edges: tuple[str, ...], start_s_m: float,
+                   end_s_m: float) -> Route:
+    """A scenario file's ego route as a route of tier ``scenario`` (its manoeuvres from the network)."""
+    edges = tuple(edges)
+    return Route(name, map_ref, "scenario", edges, start_s_m, end_s_m, weather,
+                 manoeuvres(resolve_net(map_ref).net, edges))
+
+
 def _chain(rng: random.Random, net_path: Path, pool, target_m: float,
            ends: dict[str, tuple[str, str]] | None = None) -> tuple[str, ...] | None:
     """Edges through random waypoints until the route is at least ``target_m`` long (no U-turns).

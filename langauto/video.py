@@ -286,8 +286,7 @@ def topdown_image(waypoints: np.ndarray, track: np.ndarray, pose: tuple[float, f
 def video_from_log(log_path: Path, out: Path) -> tuple[Path, int]:
     """The top-down video of an episode log (plain or .gz): (the MP4, frames)."""
     from langauto.episode import read_episode
-    from langauto.metrics import passed_waypoints
-    from langauto.runner import RunningScore
+    from langauto.metrics import RunningScore, passed_waypoints
 
     log, meta, _end = read_episode(Path(log_path))
     if not log.steps:

@@ -131,6 +131,7 @@ class World:
         self.route_path = self._route_path()
         start_s = self.start_s_m if self.start_s_m is not None else min(self.params.length_m / 2 + 2.0,
                                                                         self.route_path.length_m / 2)
+        self.ego_start_s_m = start_s  # where the ego stood at t = 0 (m along the route's centreline)
         x, y, yaw = self.route_path.pose_at(start_s)
         self.motion = EgoMotion(x, y, yaw, self.scenario.ego.start_speed_mps)
         self._drivable, self._network = self._drivable_area()

@@ -112,3 +112,14 @@ def test_a_results_folder_refuses_another_configuration(tmp_path):
         run_benchmark(routes, RunConfig(agent="baseline"), tmp_path, workers=1, progress=False)
     more = run_benchmark(routes, RunConfig(reps=2), tmp_path, workers=1, progress=False)  # more reps: fine
     assert [r["rep"] for r in more] == [0, 1]
+
+
+def test_a_run_config_comes_back_from_its_plain_data():
+    import json
+
+    from langauto.instructions import PRESETS
+
+    cfg = RunConfig(agent="baseline", reps=3, seed=7, instructions=PRESETS["no_mislead"], traffic_scale=0.25,
+                    agent_options={"guard": True}, route_seed=11, video_dir="v")
+    back = RunConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))  # as config.json and a pool task carry it
+    assert back == cfg and back.instructions == PRESETS["no_mislead"] and back.agent_options == {"guard": True}

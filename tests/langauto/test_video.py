@@ -9,7 +9,7 @@ from langauto.agents.expert import ExpertAgent
 from langauto.cli import main as cli
 from langauto.episode import EpisodeLog, StepRecord
 from langauto.metrics import evaluate, passed_waypoints
-from langauto.runner import RunningScore
+from langauto.metrics import RunningScore
 from langauto.video import OUT_HEIGHT, OUT_WIDTH, project_waypoints, read_video, video_from_log
 from sumo_scenarios.sensors.rig import CameraConfig
 

@@ -26,6 +26,22 @@ jaywalkers = 4
 '''
 
 
+class Follower:
+    """Drives along a route centreline: the project's blind baseline (pure pursuit at 5 m/s), told the path."""
+
+    def __init__(self, path):
+        from langauto.agents import RouteInfo, RoutePlan
+        from langauto.agents.baseline import BaselineAgent
+
+        self.agent = BaselineAgent()
+        self.agent.reset(RouteInfo("", "", "", RoutePlan("test", path.length_m, path.xy, path.s_m, 0.0, path.length_m)))
+
+    def act(self, st) -> Control:
+        from langauto.agents import Observation
+
+        return self.agent.act(Observation(st.step, st.time_s, st.ego.speed_mps, "", state=st))
+
+
 def trajectories(seed: int, steps: int = 120, control=Control(throttle=0.3)):
     sc = loads_scenario(BUSY.format(seed=seed))
     out = []
@@ -117,13 +133,11 @@ def test_a_red_light_runner_hits_the_ego_in_the_junction_where_the_ego_has_prior
     import json
 
     from langauto.collisions import classify
-    from langauto.demo import LaneFollower
-
     sc = load_scenario(library / "red_light_runner.toml")
     sc = sc.replace(traffic=sc.traffic.__class__(vehicles=0), pedestrians=sc.pedestrians.__class__(count=0))
     with World(sc) as world:
         st = world.start()
-        driver = LaneFollower(world.route_path)
+        driver = Follower(world.route_path)
         hits = []
         for _ in range(200):
             st = world.step(Control(steer=driver.act(st).steer, throttle=0.4))  # on green, into the junction
@@ -161,12 +175,10 @@ def test_red_light_crossing_is_reported():
     ("cut_in", "cut_in", "cutin0"),
 ])
 def test_events_fire_and_their_actor_comes_near(library, name, kind, actor):
-    from langauto.demo import LaneFollower
-
     sc = load_scenario(library / f"{name}.toml")
     with World(sc) as world:
         st = world.start()
-        driver = LaneFollower(world.route_path)
+        driver = Follower(world.route_path)
         fired, nearest = [], math.inf
         for _ in range(int(sc.duration_s * 10)):
             st = world.step(driver.act(st))
@@ -207,15 +219,13 @@ def test_route_path_is_one_metre_centreline():
 
 def test_sumo_route_follows_where_the_ego_actually_drives():
     """Routed straight on at Town01's T-junction b1, the ego turns left instead."""
-    from langauto.demo import LaneFollower
-
     quiet = BUSY.format(seed=8).replace("vehicles = 40", "vehicles = 0").replace("count = 30", "count = 0")
     with World(loads_scenario(quiet), route=("c00_b1", "b1_m2")) as world:
         world.start()
         left_turn = world.route_path
     with World(loads_scenario(quiet)) as world:  # the scenario's own route: c00_b1, b1_b2, b2_bw
         st = world.start()
-        driver = LaneFollower(left_turn)
+        driver = Follower(left_turn)
         for _ in range(900):  # time enough to wait out a red light at b1
             st = world.step(driver.act(st))
             if st.ego.edge_id == "b1_m2" and st.ego.lane_pos_m > 20.0:
@@ -227,11 +237,9 @@ def test_sumo_route_follows_where_the_ego_actually_drives():
 def test_running_down_a_pedestrian_is_a_pedestrian_collision(library):
     sc = load_scenario(library / "pedestrian_crossing.toml")
     sc = sc.replace(traffic=sc.traffic.__class__(vehicles=0), pedestrians=sc.pedestrians.__class__(count=0))
-    from langauto.demo import LaneFollower
-
     with World(sc) as world:
         st = world.start()
-        driver = LaneFollower(world.route_path)
+        driver = Follower(world.route_path)
         hits = []
         for _ in range(400):
             c = driver.act(st)
@@ -273,14 +281,12 @@ def test_an_ego_cutting_a_junction_turn_keeps_its_sumo_route():
     bumper) cuts inside it by more than the mapping tolerance. It must stay on its route's lanes: a free
     re-mapping put it on the crossing straight lanes with their route (g21_g11, g11_g01), where SUMO's
     drivers took it for traffic beside them and drove into it."""
-    from langauto.demo import LaneFollower
-
     quiet = BUSY.format(seed=3).replace('"Town01"', '"Town05"').replace("vehicles = 40", "vehicles = 0") \
         .replace("count = 30", "count = 0").replace("jaywalkers = 4", "jaywalkers = 0")
     route = ("g12_g11", "g11_g21")
     with World(loads_scenario(quiet), route=route) as world:
         st = world.start()
-        driver = LaneFollower(world.route_path)
+        driver = Follower(world.route_path)
         lanes = set()
         for _ in range(900):
             st = world.step(driver.act(st))
