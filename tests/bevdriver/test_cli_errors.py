@@ -176,6 +176,7 @@ def test_publish_never_deletes_what_it_publishes(root, tmp_path, capsys):
     assert (tmp_path / "out" / "kept").exists()  # checked before DEST was replaced
 
 
+@pytest.mark.slow
 def test_a_corrupt_feature_cache_file_is_computed_again(root, tmp_path):
     from bevdriver.checkpoint import load_checkpoint
     from bevdriver.train import cache_features, encoder_hash

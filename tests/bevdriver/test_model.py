@@ -65,6 +65,7 @@ def test_trainable_sets(model):
     model.eval()
 
 
+@pytest.mark.slow
 def test_loss_falls_on_a_tiny_batch():
     model = BEVDriver(dataclasses.replace(TINY, seed=1))
     model.set_trainable(encoder=False, qformer=False, llm="lora", heads=True)

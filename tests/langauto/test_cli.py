@@ -10,6 +10,7 @@ from langauto.cli import main as cli
 pytestmark = pytest.mark.sumo
 
 
+@pytest.mark.slow
 def test_towns_stats_json_covers_all_towns_within_targets(capsys):
     assert cli(["towns", "stats", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
@@ -71,6 +72,7 @@ def test_render_town_must_match_scenario(library, tmp_path, capsys):
     assert "--town Town05" in err and err.count("error:") == 1
 
 
+@pytest.mark.slow
 @pytest.mark.render
 def test_demo_record_writes_a_verified_rrd(tmp_path, library):
     import shutil

@@ -205,7 +205,11 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("argv,code,phrase", CASES, ids=[" ".join(c[0])[:70] or "<none>" for c in CASES])
+# the cases that start BEVDriver's agent (its model loads, a few seconds each) are not in the quick tier
+SLOW_CASES = [pytest.param(*c, marks=pytest.mark.slow) if "bevdriver" in c[0] else c for c in CASES]
+
+
+@pytest.mark.parametrize("argv,code,phrase", SLOW_CASES, ids=[" ".join(c[0])[:70] or "<none>" for c in CASES])
 def test_bad_command_line_is_one_error_line(argv, code, phrase, files, capsys):
     argv = [a.replace("{d}", str(files)) for a in argv]
     assert cli(argv) == code

@@ -21,6 +21,7 @@ def dataset(tmp_path_factory):
     return root, routes
 
 
+@pytest.mark.slow
 def test_frames_have_every_file_and_the_measurements(dataset):
     root, routes = dataset
     index = json.loads((root / "index.json").read_text())
@@ -43,6 +44,7 @@ def test_frames_have_every_file_and_the_measurements(dataset):
     assert not list((root / routes[0].id / "frames").glob("*.tmp"))
 
 
+@pytest.mark.slow  # reads the module's collection (a real one, about 10 s)
 def test_future_waypoints_are_where_the_ego_went(dataset):
     root, routes = dataset
     frames = root / routes[0].id / "frames"
@@ -53,6 +55,7 @@ def test_future_waypoints_are_where_the_ego_went(dataset):
     assert a["future_waypoints"][9] == pytest.approx((c * dx + s * dy, -s * dx + c * dy), abs=1e-6)
 
 
+@pytest.mark.slow  # reads the module's collection (a real one, about 10 s)
 def test_route_waypoints_are_the_future_positions_moved_onto_the_centreline(dataset):
     root, routes = dataset
     frames = root / routes[0].id / "frames"
@@ -69,6 +72,7 @@ def test_route_waypoints_are_the_future_positions_moved_onto_the_centreline(data
         assert ms[a + 1]["route_s_m"] >= m["route_s_m"] - 1e-6  # progress along the route, never back
 
 
+@pytest.mark.slow
 def test_disturbances_are_flagged_and_their_size_drawn_when_asked(dataset, tmp_path):
     root, routes = dataset
 
@@ -111,6 +115,7 @@ def test_on_route_projects_with_the_side_and_keeps_to_its_stretch():
     assert len(wp) == 50 and wp[0] == pytest.approx((0.5, 0.3)) and wp[49] == pytest.approx((5.0, 0.3))
 
 
+@pytest.mark.slow  # reads the module's collection (a real one, about 10 s)
 def test_clip_index_has_real_instructions(dataset):
     root, routes = dataset
     clips = json.loads((root / routes[0].id / "clips.json").read_text())["clips"]
@@ -123,6 +128,7 @@ def test_clip_index_has_real_instructions(dataset):
     assert all("[x]" not in c["text"] and "{" not in c["text"] for c in clips)
 
 
+@pytest.mark.slow  # reads the module's collection (a real one, about 10 s)
 def test_dataset_reads_clips_into_tensors(dataset):
     torch = pytest.importorskip("torch")
     from bevdriver.data import ClipDataset, FrameDataset
@@ -155,6 +161,7 @@ def test_dataset_reads_clips_into_tensors(dataset):
     assert 0 <= one["light_state"].item() < 4 and one["frame"].item() == frames.index[10][1]
 
 
+@pytest.mark.slow
 def test_an_interrupted_collection_resumes(dataset, tmp_path):
     root, routes = dataset
     copy = tmp_path / "ds"
@@ -178,6 +185,7 @@ def test_a_broken_episode_record_is_named(tmp_path):
             write_index(tmp_path)
 
 
+@pytest.mark.slow  # reads the module's collection (a real one, about 10 s)
 def test_a_collection_of_another_recorder_format_is_not_resumed(dataset, tmp_path):
     root, routes = dataset
     copy = tmp_path / "ds"

@@ -19,6 +19,7 @@ def test_the_ids_are_registered():
         gym.make("LangAuto-v0", access="privileged")
 
 
+@pytest.mark.slow
 @pytest.mark.render
 def test_check_env_passes_with_sensors_and_labels():
     from gymnasium.utils.env_checker import check_env

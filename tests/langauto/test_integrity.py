@@ -63,6 +63,7 @@ def test_a_dead_agent_fails_its_route():
     assert row["status"].startswith("Failed - agent died: the agent's process ended (step 10, exit code 3)")
 
 
+@pytest.mark.slow
 def test_a_route_lookup_that_never_reads_the_text_fails_on_hidden_routes():
     committed = town01_tiny()[0]
     public, _ = run_route(committed, 0, RunConfig(agent=T + "RouteLookupAgent"))
@@ -74,6 +75,7 @@ def test_a_route_lookup_that_never_reads_the_text_fails_on_hidden_routes():
         assert row["route_seed"] == 987654321
 
 
+@pytest.mark.slow
 def test_a_killed_route_process_keeps_its_log_and_scores_it(tmp_path):
     cfg = RunConfig(agent=T + "SlowAgent", wall_timeout_s=6.0, episode_logs=True)
     rows = run_benchmark(town01_tiny()[:1], cfg, tmp_path, workers=1, progress=False)
@@ -82,6 +84,7 @@ def test_a_killed_route_process_keeps_its_log_and_scores_it(tmp_path):
     assert cli(["rescore", str(tmp_path)]) == 0
 
 
+@pytest.mark.slow
 def test_rescore_reproduces_results_byte_for_byte(tmp_path):
     out = tmp_path / "run"
     assert cli(["run", "--agent", "expert", "--tier", "tiny", "--towns", "Town01", "Town02", "--episode-logs",

@@ -41,9 +41,9 @@ def test_each_task_runs_in_a_process_of_its_own():
 
 def test_a_task_that_dies_or_hangs_is_lost_and_the_others_finish():
     got, lost = _run([Task(("dies",), die, ()), Task(("hangs",), hang, ()), Task(("ok",), answer, (5,))],
-                     workers=3, timeout_s=8.0)
+                     workers=3, timeout_s=3.0)
     assert got[("ok",)]["x"] == 5
-    assert dict(lost) == {("dies",): "process died (exit code 7)", ("hangs",): "process timeout after 8 s"}
+    assert dict(lost) == {("dies",): "process died (exit code 7)", ("hangs",): "process timeout after 3 s"}
     assert got[("dies",)] == {"lost": "process died (exit code 7)"}  # on_lost's row is the task's result
 
 

@@ -29,6 +29,7 @@ def test_committed_files_are_what_the_generator_makes():
     assert [r.as_dict() for r in fresh] == [r.as_dict() for r in committed]
 
 
+@pytest.mark.slow
 def test_no_route_turns_around():
     """LangAuto's routes have no U-turn: a dead end's turnaround ('t' connection) is refused by the generator.
 

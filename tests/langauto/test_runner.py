@@ -19,6 +19,7 @@ def strip_timing(rows):
     return [{k: v for k, v in r.items() if k not in TIMING_FIELDS} for r in rows]
 
 
+@pytest.mark.slow
 def test_expert_completes_a_tiny_route():
     route = tiny(("Town01",))[0]
     row, log = run_route(route, 0, RunConfig())
@@ -27,6 +28,7 @@ def test_expert_completes_a_tiny_route():
     assert any(s.instruction_id == 60 for s in log.steps)  # "start driving" first
 
 
+@pytest.mark.slow
 def test_results_written_resumed_and_deterministic_across_workers(tmp_path):
     routes = tiny()[:3]
     one = run_benchmark(routes, RunConfig(reps=1), tmp_path / "a", workers=1, progress=False)
@@ -49,6 +51,7 @@ def test_results_written_resumed_and_deterministic_across_workers(tmp_path):
     assert [r["wall_s"] for r in redone[:2]] == [r["wall_s"] for r in one[:2]]  # the first two were not rerun
 
 
+@pytest.mark.slow
 def test_a_crash_is_that_routes_failure_and_the_run_goes_on(tmp_path):
     routes = tiny(("Town01",))
     rows = run_benchmark(routes, RunConfig(agent="tests.langauto.agents_for_tests:RaisesAgent"), tmp_path,
@@ -61,6 +64,7 @@ def test_a_crash_is_that_routes_failure_and_the_run_goes_on(tmp_path):
     assert died[0]["status"].startswith("Failed - agent died: the agent's process ended (step 10, exit code 3)")
 
 
+@pytest.mark.slow
 def test_cli_run_prints_the_table_and_writes_reports(tmp_path, capsys):
     out = tmp_path / "run"
     assert cli(["run", "--agent", "baseline", "--tier", "tiny", "--towns", "Town02", "--reps", "2", "--quiet",
@@ -82,6 +86,7 @@ def test_ray_backend_gives_the_local_results(tmp_path):
     assert strip_timing(ray_rows) == strip_timing(local)
 
 
+@pytest.mark.slow
 def test_a_hung_agent_is_stopped_by_its_step_deadline(tmp_path):
     routes = tiny(("Town01",))[:1]
     cfg = RunConfig(agent="tests.langauto.agents_for_tests:HangsAgent", agent_step_timeout_s=2.0)
@@ -90,6 +95,7 @@ def test_a_hung_agent_is_stopped_by_its_step_deadline(tmp_path):
     assert rows[0]["wall_s"] < 30.0
 
 
+@pytest.mark.slow
 @pytest.mark.render
 def test_record_writes_one_verified_rrd_per_route(tmp_path):
     import shutil
@@ -105,6 +111,7 @@ def test_record_writes_one_verified_rrd_per_route(tmp_path):
     assert subprocess.run([exe, "rrd", "verify", *map(str, rrds)], capture_output=True).returncode == 0
 
 
+@pytest.mark.slow
 def test_a_results_folder_refuses_another_configuration(tmp_path):
     routes = tiny(("Town10",))[:1]
     run_benchmark(routes, RunConfig(), tmp_path, workers=1, progress=False)

@@ -78,6 +78,7 @@ def test_a_video_from_a_hand_made_episode_log(tmp_path):
     assert frames == n == 120 and (width, height) == (OUT_WIDTH, OUT_HEIGHT)
 
 
+@pytest.mark.slow
 @pytest.mark.sumo
 @pytest.mark.render
 def test_run_video_and_video_from_the_episode_log(tmp_path):

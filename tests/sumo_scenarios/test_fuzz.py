@@ -2,6 +2,8 @@
 
 import tomllib
 
+import pytest
+
 from hypothesis import given, settings, strategies as st
 
 from sumo_scenarios.scenario import EVENT_KINDS, TOP_KEYS, Scenario, ScenarioError, loads_scenario, parse_scenario
@@ -35,6 +37,7 @@ def _answers(fn, *args):
     assert isinstance(result, Scenario)
 
 
+@pytest.mark.slow
 @settings(max_examples=600, deadline=None, derandomize=True)
 @given(documents)
 def test_any_document_gets_a_scenario_or_a_clear_error(doc):

@@ -73,6 +73,7 @@ def test_scenario_on_the_map(xodr, tmp_path, capsys):
     assert "ok:" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_routes_run_and_collect_on_the_map(xodr, tmp_path, capsys):
     routes = tmp_path / "routes.json"
     assert cli(["routes", "make", "--towns", str(xodr), "--tier", "tiny", "--count", "2", "--out", str(routes)]) == 0

@@ -31,6 +31,7 @@ def test_density_sets_the_count_from_lane_km():
     assert vehicle_count(sc, lane_km=2.2) == 22
 
 
+@pytest.mark.slow
 def test_no_walker_the_traffic_inserts_appears_beside_the_ego():
     """Replacement walkers start SPAWN_CLEAR_M or more from the ego: SUMO starts a new walker at the end of its first
     sidewalk, a junction's corner, where one appeared 3 m from a turning ego and walked into it."""
