@@ -19,10 +19,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from langauto.agents.base import Agent, Observation, RouteInfo
+
 DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "tiny"
 
 
-class BEVDriverAgent:
+class BEVDriverAgent(Agent):
     name = "bevdriver"
     access = "sensors"
     needs_sensors = True
@@ -62,12 +64,12 @@ class BEVDriverAgent:
         self.last_p_done = 0.0
         self.last_p_brake = None  # P(brake now) when the checkpoint has the brake flag
 
-    def reset(self, info) -> None:
+    def reset(self, info: RouteInfo) -> None:
         self.model.new_episode()
         self.controller.reset()
         self.last_limit = self.last_guard = None
 
-    def act(self, obs):
+    def act(self, obs: Observation):
         from bevdriver.data import frame_inputs
         from langauto.dataset import live_frame
 

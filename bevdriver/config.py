@@ -34,8 +34,7 @@ class EncoderConfig:
     image_norm: str = "imagenet"
     lidar_width: float = 0.25  # channel multiplier of the LiDAR ResNet-18
     # the LiDAR ResNet's output stride: 32 (its last stage, InterFuser's; 3 x 3 tokens of 13 m on tiny's
-    # 80 x 80 raster) or 16 / 8 (it stops after its third / second stage: 5 x 5 / 10 x 10 tokens).
-    # Tried at 16 on the tiny recipe (2026-12-17): closed-loop DS 31.3 against 39.3 at 32 (README)
+    # 80 x 80 raster) or 16 / 8 (it stops after its third / second stage: 5 x 5 / 10 x 10 tokens)
     lidar_stride: int = 32
     lidar_cell_m: float = 0.5  # BEV raster cell size
     lidar_ahead_m: float = 28.0  # raster extent: x in [-behind, ahead), y in [-side, side)

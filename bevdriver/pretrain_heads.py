@@ -112,9 +112,8 @@ def detection_loss(pred: torch.Tensor, target: torch.Tensor, calibrated: bool = 
     """InterFuser's balanced L1 on (B, 20, 20, 7): half the occupancy error averaged over the occupied cells
     plus half its average over the empty ones, and the box/speed channels' error over the occupied cells.
 
-    A plain mean over all cells (this code before 2026-12-16) has its minimum at "nothing anywhere":
-    0.4 % of the cells hold an object, and an encoder pre-trained on it carried no object positions
-    (held out, a head fitted on its tokens found 0.2 % of the occupied cells). The balanced L1's
+    A plain mean over all cells has its minimum at "nothing anywhere": 0.4 % of the cells hold an
+    object, and an encoder pre-trained on it carries no object positions. The balanced L1's
     minimum, in turn, is "occupied" wherever P(occupied) exceeds the occupied cells' share (0.4 %):
     right for pre-training (every object is asked for), useless as a detector on uncertain tokens.
     ``calibrated``: the occupancy by binary cross-entropy over all cells instead, whose minimum is

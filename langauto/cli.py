@@ -321,6 +321,26 @@ def _run(args) -> int:
     return 0
 
 
+def _report(args) -> int:
+    print(report_of(args.runs, args.by), end="")
+    return 0
+
+
+def report_of(run_dirs: list[str], by: str = "tier") -> str:
+    """``langauto report``'s table: each run folder's results.jsonl summarised apart, one table."""
+    from langauto.report import table
+    from langauto.runner import read_results
+
+    runs = []
+    for d in run_dirs:
+        rows = read_results(Path(d) / "results.jsonl")
+        if not rows:
+            raise InputError(f"{d}: results.jsonl has no rows")
+        agents = sorted({str(r.get("agent", "?")) for r in rows})
+        runs.append(("+".join(agents), rows))
+    return table(runs, by)
+
+
 def _agent_options(args) -> dict:
     """--agent-option KEY=VALUE (parsed by :func:`agent_option`); --checkpoint DIR."""
     options = dict(args.agent_option or [])
@@ -470,6 +490,12 @@ def build_parser() -> argparse.ArgumentParser:
     rsc = sub.add_parser("rescore", help="recompute every result row of a run from its episode logs alone", **kw)
     rsc.add_argument("dir", type=run_dir, help="a run folder written with --episode-logs")
     rsc.set_defaults(func=_rescore)
+
+    rep = sub.add_parser("report", help="one score table over run folders (how the docs' tables are made)", **kw)
+    rep.add_argument("runs", nargs="+", type=run_dir, help="run folders (each with its results.jsonl)")
+    rep.add_argument("--by", choices=["tier", "town", "all"], default="tier",
+                     help="a line per run per tier, per tier and town, or one per run")
+    rep.set_defaults(func=_report)
 
     vi = sub.add_parser("video", help="an MP4 of a route from its episode log (top-down) or rerun recording", **kw)
     vi.add_argument("input", type=video_input, help="OUT/episodes/ROUTE_repN.jsonl.gz (--episode-logs) or a .rrd")

@@ -97,6 +97,31 @@ def markdown(summary: list[dict], title: str = "LangAuto-SUMO results") -> str:
     return "\n".join(lines) + "\n"
 
 
+LEVELS = ("tier", "town", "all")
+
+
+def table(runs: list[tuple[str, list[dict]]], by: str = "tier") -> str:
+    """One Markdown table over several runs (``(name, rows)`` each, summarised apart): a line per run and
+    access level per tier (``by="tier"``), per tier and town (``"town"``) or overall (``"all"``)."""
+    if by not in LEVELS:
+        raise ValueError(f"by {by!r}: expected one of {', '.join(LEVELS)}")
+    lines = ["| agent | access | tier | town | routes x reps | DS | RC | IS | ped | veh | layout | red | stop | "
+             "infr./km | done |", "|" + "---|" * 15]
+    for name, rows in runs:
+        for s in summarise(rows):
+            keep = {"tier": s["tier"] != "all" and s["town"] == "all", "town": s["tier"] != "all" and s["town"] != "all",
+                    "all": s["tier"] == "all"}[by]
+            if not keep:
+                continue
+            per_km = sum(s[f"{k}_per_km"] for k in INFRACTIONS)
+            lines.append(f"| {name} | {s['access']} | {s['tier']} | {s['town']} | {s['routes']} x {s['reps']} | "
+                         f"{s['DS']:.1f} ± {s['DS_ci95']:.1f} | {s['RC']:.1f} ± {s['RC_ci95']:.1f} | "
+                         f"{s['IS']:.3f} ± {s['IS_ci95']:.3f} | {s['collision_pedestrian']} | "
+                         f"{s['collision_vehicle']} | {s['collision_layout']} | {s['red_light']} | {s['stop_sign']} | "
+                         f"{per_km:.2f} | {s['completed']}/{s['completed'] + s['failed']} |")
+    return "\n".join(lines) + "\n"
+
+
 def write_reports(rows: list[dict], out_dir: Path, title: str = "LangAuto-SUMO results") -> dict[str, Path]:
     out_dir = Path(out_dir)
     summary = summarise(rows)

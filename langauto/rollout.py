@@ -35,7 +35,9 @@ from langauto.metrics import BLOCKED_S, COMPLETE_END_M, COMPLETE_RC, completion_
 from langauto.routes import Route, scenario_route
 from sumo_scenarios.ego import Control
 from sumo_scenarios.sim import DT_S, World, WorldState
-from towns.netfile import directions_from, edge_infos, net_geometry
+from towns.lanes import net_geometry
+from towns.netfile import edge_infos
+from towns.routing import directions_from
 
 PARTS = ("instruction", "render", "agent", "labeller", "world", "log")  # the keys of Rollout.timings
 
@@ -104,7 +106,7 @@ def route_frame(world: World, route: Route) -> RouteFrame:
     lines = stop_lines(world, waypoints)
     spans = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "junction")
     changes = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "change")
-    plan = RoutePlan(route.id, route.length_m, path.xy, path.s_m, route.start_s_m, route.end_s_m, spans,
+    plan = RoutePlan(route.id, route.length_m, path, route.start_s_m, route.end_s_m, spans,
                      tuple(float(wp_s[k]) for k in lines), changes)
     return RouteFrame(waypoints, wp_s, lines, plan)
 

@@ -1,7 +1,7 @@
 """Routes of the benchmark: seeded generation per town, tiers by length, manoeuvres from the network.
 
 A route is a chain of SUMO edges with a start and an end position along its planned centreline
-(``towns.netfile.plan_route``), a weather, and the manoeuvres on it: road options as the CARLA
+(``towns.routing.plan_route``), a weather, and the manoeuvres on it: road options as the CARLA
 route planner names them (LANEFOLLOW, LEFT, RIGHT, STRAIGHT, CHANGELANELEFT, CHANGELANERIGHT),
 each with the kind of junction where it happens (traffic light, T-junction, crossroads,
 roundabout with its exit number, highway entry/exit), all derived from the network.
@@ -20,7 +20,8 @@ from pathlib import Path
 
 from sumo_scenarios.weather import HELD_OUT, WEATHERS, training_weathers
 from towns import TOWN_NAMES, BuildError, check_map_ref, map_label, resolve_net
-from towns.netfile import edge_infos, edge_kind, junction_info, plan_route, shortest_path
+from towns.netfile import edge_infos, edge_kind, junction_info
+from towns.routing import plan_route, shortest_path
 
 TIERS = {"tiny": (40.0, 150.0), "short": (150.0, 500.0), "long": (500.0, 1200.0)}
 DEFAULT_COUNTS = {"tiny": 2, "short": 2, "long": 4}

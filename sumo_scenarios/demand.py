@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sumo_scenarios.scenario import Scenario
-from towns import netfile
+from towns import netfile, routing
 
 # vClass, length, width, max speed, accel, decel (m, m/s, m/s^2)
 VEHICLE_TYPES = {
@@ -85,7 +85,7 @@ def _route(rng: random.Random, net_path: Path, pool, vclass: str) -> tuple[str, 
         a, b = rng.choice(pool), rng.choice(pool)
         if a.id == b.id:
             continue
-        found = netfile.shortest_path(net_path, a.id, b.id, vclass)
+        found = routing.shortest_path(net_path, a.id, b.id, vclass)
         if found and found[1] >= MIN_TRIP_M:
             return found[0]
     return None

@@ -423,13 +423,13 @@ def check_network(sc: Scenario, net_path: Path) -> Scenario:
     """
     import numpy as np
 
-    from towns import netfile
+    from towns import lanes, netfile, routing
 
     src = sc.source
     infos = {e.id: e for e in netfile.edge_infos(net_path)}
     check_against_net(sc, infos)
     if sc.ego.route:
-        gap = netfile.first_gap(net_path, sc.ego.route)
+        gap = routing.first_gap(net_path, sc.ego.route)
         if gap is not None:
             raise ScenarioError(src, f"ego.route[{gap + 1}]", f"an edge a car can reach from {sc.ego.route[gap]!r}",
                                 sc.ego.route[gap + 1])
@@ -463,16 +463,16 @@ def check_network(sc: Scenario, net_path: Path) -> Scenario:
     # the ego's route: the file's, or the one the World draws from the seed
     route = sc.ego.route
     if not route:
-        route, length = netfile.seeded_route(net_path, sc.seed, sc.ego.min_route_m)
+        route, length = routing.seeded_route(net_path, sc.seed, sc.ego.min_route_m)
         if length < sc.ego.min_route_m:
             raise ScenarioError(src, "ego.min_route_m", f"a length in (0, {length:.0f}] m (the longest route "
                                 f"found in this network from seed {sc.seed})", sc.ego.min_route_m)
     try:
-        plan = netfile.plan_route(net_path, route)
+        plan = routing.plan_route(net_path, route)
     except ValueError as exc:
         raise ScenarioError(src, "ego.route", "a route whose lanes connect", str(exc)) from None
-    xy = np.asarray(plan.xy)  # (K, 2) centreline, world frame
-    s_m = np.asarray(plan.s_m)  # (K,)
+    xy = plan.centreline.xy  # (K, 2) centreline, world frame
+    s_m = plan.centreline.s_m  # (K,)
     route_m = float(s_m[-1])
 
     def reach(i: int, kind: str, px: float, py: float, radius: float) -> float | None:
@@ -500,7 +500,7 @@ def check_network(sc: Scenario, net_path: Path) -> Scenario:
         if isinstance(ev, BlockedLane) and ev.lane == -1:
             events[i] = dataclasses.replace(ev, lane=min(infos[ev.edge].driving_lane_indices))
         elif isinstance(ev, SuddenCrossing):
-            px, py, _ = netfile.point_on_edge(net_path, ev.edge, ev.pos_m)
+            px, py, _ = lanes.point_on_edge(net_path, ev.edge, ev.pos_m)
             in_time(i, f"{where}.pos_m", reach(i, "crossing point", px, py, ev.trigger_distance_m), ev.pos_m)
         elif isinstance(ev, RedLightRunner):
             jx, jy = netfile.end_node_xy(net_path, ev.edge)

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sumo_scenarios.ego import Control
+from sumo_scenarios.state import WorldState
+from towns.routing import Centreline
 
 ACCESS_LEVELS = ("sensors", "labels", "privileged")
 
@@ -34,8 +36,7 @@ class RoutePlan:
 
     route_id: str
     length_m: float
-    path_xy: np.ndarray  # (N, 2) about 1 m apart, world frame
-    path_s_m: np.ndarray  # (N,)
+    centreline: Centreline  # the whole planned route's, 1 m apart (towns.routing); start_s_m / end_s_m along it
     start_s_m: float
     end_s_m: float
     junction_spans_m: tuple[tuple[float, float], ...] = ()  # route stretches inside junctions
@@ -76,7 +77,7 @@ class Observation:
     lidar: np.ndarray | None = None  # (P, 4) float32: x, y, z (ego frame, m), intensity
     labels: GroundTruth | None = None  # labels / privileged only
     instruction_id: int = -1  # labels / privileged only (-1 otherwise)
-    state: object | None = None  # the WorldState, privileged only
+    state: WorldState | None = None  # privileged only
 
 
 class Agent:

@@ -21,12 +21,12 @@ class BaselineAgent(Agent):
 
     def reset(self, info: RouteInfo) -> None:
         self.info = info.plan
-        self.progress = Progress(self.info.path_xy, self.info.path_s_m, self.info.start_s_m)
+        self.progress = Progress(self.info.centreline, self.info.start_s_m)
 
     def act(self, obs: Observation) -> Control:
         e = obs.state.ego
         s = self.progress.update(e.x_m, e.y_m)
-        steer = pure_pursuit(e, self.info.path_xy, self.info.path_s_m, s, max(4.0, 0.9 * e.speed_mps + 3.0),
+        steer = pure_pursuit(e, self.info.centreline.xy, self.info.centreline.s_m, s, max(4.0, 0.9 * e.speed_mps + 3.0),
                              self.params)
         throttle, brake = speed_control(self.speed_mps, e.speed_mps, self.params)
         return Control(steer, throttle, brake)

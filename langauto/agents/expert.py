@@ -16,6 +16,7 @@ from langauto.agents.base import Agent, Observation, RouteInfo
 from langauto.control import pure_pursuit, speed_control
 from sumo_scenarios.ego import Control, EgoParams
 from sumo_scenarios.sensors.labels import to_ego
+from towns.routing import Centreline
 
 
 def _reaches(o, seg: np.ndarray, reach_m: float, horizon_s: float, step_s: float, along: tuple[float, ...]) -> bool:
@@ -33,10 +34,8 @@ def _reaches(o, seg: np.ndarray, reach_m: float, horizon_s: float, step_s: float
 
 
 # the path the expert steers along is its centreline averaged over +-this many points (1 m apart), and over more
-# where the path turns tighter than the car can (tiny / short / long x3 DS 97.0 / 92.2 / 90.3; +-2 everywhere:
-# 99.2 / 92.0 / 88.7, 4 kerb contacts in Town04's 65-degree kink; +-4 in every junction box cut the inside of
-# right turns onto the kerb at some exits, tiny 94.8; +-4 everywhere put the car 0.8 m inside Town03's
-# roundabout ring, where the next lane's cars hit it)
+# where the path turns tighter than the car can: a wider window everywhere would cut the inside of right turns
+# onto the kerb and move the car inside a roundabout's ring, into the next lane
 SMOOTH_HALF_WINDOW = 2
 SMOOTH_HALF_WINDOW_TIGHT = 4
 
@@ -56,8 +55,7 @@ def _tighter_than(path_xy: np.ndarray, radius_m: float) -> np.ndarray:
 def _smoothed(path_xy: np.ndarray, half_window: int = SMOOTH_HALF_WINDOW) -> np.ndarray:
     """The path (K, 2), points 1 m apart, averaged over +-``half_window`` points (the ends held): a
     junction's centreline is a few chords whose kinks (65 deg at one point on Town04's north terminal)
-    the car cannot follow within its 4.1 m turning circle: it overshot them onto the kerb (Town04's long
-    routes x3: 9 kerb contacts on the raw path, 6 averaged over +-2 m, none with +-4 m at the kink)."""
+    the car cannot follow within its 4.1 m turning circle; followed raw, it overshoots them onto the kerb."""
     if half_window <= 0 or len(path_xy) < 2 * half_window + 1:
         return path_xy
     padded = np.concatenate([np.repeat(path_xy[:1], half_window, 0), path_xy, np.repeat(path_xy[-1:], half_window, 0)])
@@ -81,16 +79,19 @@ LEAD_GAIN = 0.7
 
 @dataclass
 class Progress:
-    path_xy: np.ndarray
-    path_s: np.ndarray
+    """How far along a centreline the ego is (m): the nearest point from 3 m behind to 25 m ahead of the
+    last answer, never going back."""
+
+    centreline: Centreline
     s_m: float
 
     def update(self, x: float, y: float) -> float:
-        window = np.flatnonzero((self.path_s >= self.s_m - 3.0) & (self.path_s <= self.s_m + 25.0))
+        path_s, path_xy = self.centreline.s_m, self.centreline.xy
+        window = np.flatnonzero((path_s >= self.s_m - 3.0) & (path_s <= self.s_m + 25.0))
         if len(window) == 0:
             return self.s_m
-        d = np.hypot(self.path_xy[window, 0] - x, self.path_xy[window, 1] - y)
-        self.s_m = max(self.s_m, float(self.path_s[window[int(np.argmin(d))]]))
+        d = np.hypot(path_xy[window, 0] - x, path_xy[window, 1] - y)
+        self.s_m = max(self.s_m, float(path_s[window[int(np.argmin(d))]]))
         return self.s_m
 
 
@@ -109,11 +110,11 @@ class ExpertAgent(Agent):
 
     def reset(self, info: RouteInfo) -> None:
         self.info = info.plan
-        self.progress = Progress(self.info.path_xy, self.info.path_s_m, self.info.start_s_m)
+        self.progress = Progress(self.info.centreline, self.info.start_s_m)
         # what it steers along (its progress is on the path itself): the path smoothed, more where it is too tight
-        tight = _tighter_than(self.info.path_xy, self.params.wheelbase_m / math.tan(self.params.max_steer_rad))
-        self.steer_xy = np.where(tight[:, None], _smoothed(self.info.path_xy, SMOOTH_HALF_WINDOW_TIGHT),
-                                 _smoothed(self.info.path_xy, SMOOTH_HALF_WINDOW))
+        tight = _tighter_than(self.info.centreline.xy, self.params.wheelbase_m / math.tan(self.params.max_steer_rad))
+        self.steer_xy = np.where(tight[:, None], _smoothed(self.info.centreline.xy, SMOOTH_HALF_WINDOW_TIGHT),
+                                 _smoothed(self.info.centreline.xy, SMOOTH_HALF_WINDOW))
         self.stopped_at: dict[float, int] = {}  # stop line -> steps spent stopped there
         self.done_stops: set[float] = set()
         self.waited_s: dict[float, float] = {}  # junction start -> seconds spent waiting at its entry
@@ -126,7 +127,7 @@ class ExpertAgent(Agent):
         if e.edge_id and any(abs(a.z_m - e.z_m) > LEVEL_M for a in st.actors):
             st = dataclasses.replace(st, actors=tuple(a for a in st.actors if abs(a.z_m - e.z_m) <= LEVEL_M))
         s = self.progress.update(e.x_m, e.y_m)
-        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        path_s = self.info.centreline.s_m
         target = self.cruise_mps
         if any(a - 12.0 <= s <= b + 2.0 for a, b in self.info.junction_spans_m):
             target = min(target, self.turn_mps)
@@ -186,7 +187,7 @@ class ExpertAgent(Agent):
     def _change_clear(self, st, a: float, b: float, horizon_s: float) -> bool:
         """No vehicle is, or within ``horizon_s`` will be (straight-line prediction), on the target lane's
         part of a lane change [a, b]: its second half and 10 m on."""
-        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        path_xy, path_s = self.info.centreline.xy, self.info.centreline.s_m
         seg = path_xy[(path_s >= (a + b) / 2) & (path_s <= b + 10.0)]
         if len(seg) == 0:
             return True
@@ -208,7 +209,7 @@ class ExpertAgent(Agent):
 
         Curvature is the heading change over ``CURVE_ARC_M`` of path: a junction's centreline is a chain
         of chords whose single kinks (20-30 degrees at a 1 m step) are not a 2 m radius."""
-        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        path_xy, path_s = self.info.centreline.xy, self.info.centreline.s_m
         ahead = (path_s > s - CURVE_BEHIND_M) & (path_s < s + 18.0 + CURVE_ARC_M)
         pts, ps = path_xy[ahead], path_s[ahead]
         if len(pts) < 4:
@@ -224,7 +225,7 @@ class ExpertAgent(Agent):
 
     def _signed_curvature(self, s: float) -> float:
         """The path's curvature (1/m, + left) around ``s``: heading change over ``CURVE_ARC_M``."""
-        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        path_xy, path_s = self.info.centreline.xy, self.info.centreline.s_m
         a, b = s - CURVE_ARC_M / 2, s + CURVE_ARC_M / 2
         if a < path_s[0] or b > path_s[-1]:
             return 0.0
@@ -238,7 +239,7 @@ class ExpertAgent(Agent):
 
     def _walkers_clear(self, st, s0: float, s1: float, horizon_s: float = 5.0) -> bool:
         """No pedestrian or cyclist on, or within ``horizon_s`` of walking onto, the path from s0 to s1."""
-        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        path_xy, path_s = self.info.centreline.xy, self.info.centreline.s_m
         seg = path_xy[(path_s >= s0) & (path_s <= s1)]
         if len(seg) == 0:
             return True
@@ -257,7 +258,7 @@ class ExpertAgent(Agent):
     def _walker_near(self, st, s: float) -> bool:
         """A pedestrian within ``WALKER_NEAR_M`` of the corridor (the ego's half width each side of the path)
         along the next 12 m."""
-        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        path_xy, path_s = self.info.centreline.xy, self.info.centreline.s_m
         seg = path_xy[(path_s >= s) & (path_s <= s + 12.0)]
         if len(seg) == 0:
             return False
@@ -278,7 +279,7 @@ class ExpertAgent(Agent):
         [a, b] within ``horizon_s`` (straight-line prediction); vehicles driving along the route (leaders,
         followers) do not count. After a long wait ``moving_mps`` rises: a car creeping up to its own stop
         line is waiting for us."""
-        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        path_xy, path_s = self.info.centreline.xy, self.info.centreline.s_m
         keep = (path_s >= a - 1.0) & (path_s <= b + self.params.length_m / 2)
         seg = path_xy[keep]
         if len(seg) < 2:
@@ -299,7 +300,7 @@ class ExpertAgent(Agent):
 
     def _exit_clear(self, st, s: float, b: float) -> bool:
         """Room for the whole ego past the junction's end ``b``: no slow actor on the route there."""
-        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        path_xy, path_s = self.info.centreline.xy, self.info.centreline.s_m
         keep = (path_s > b - 2.0) & (path_s < b + self.params.length_m + 3.0)
         seg = path_xy[keep]
         if len(seg) == 0:
@@ -318,7 +319,7 @@ class ExpertAgent(Agent):
         (inside a junction, or half-way through a lane change) only actors in the corridor now count,
         walkers too: it clears the box (standing in it for walkers still to come, the expert was walked
         into on the crossings)."""
-        path_xy, path_s = self.info.path_xy, self.info.path_s_m
+        path_xy, path_s = self.info.centreline.xy, self.info.centreline.s_m
         ahead = np.flatnonzero((path_s > s - 1.0) & (path_s < s + 35.0))
         if len(ahead) == 0:
             return None

@@ -25,7 +25,7 @@ from sumo_scenarios.sensors import semantic as S
 from sumo_scenarios.sensors.mesh import Soup, box, dashes, polyline_offset, prism, strip, triangulate, wall
 from towns import TownFiles
 from towns.compile import cache_dir
-from towns.netfile import NetGeometry, SignalHead, net_geometry
+from towns.lanes import NetGeometry, SignalHead, net_geometry
 
 SCENE_VERSION = "1"
 KERB_M = 0.15

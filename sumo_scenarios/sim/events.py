@@ -14,7 +14,7 @@ import libsumo
 
 from sumo_scenarios.scenario import BlockedLane, CutIn, LeaderBrake, RedLightRunner, SuddenCrossing
 from sumo_scenarios.sim.common import EGO_ID
-from towns.netfile import point_on
+from towns.lanes import point_on
 
 if TYPE_CHECKING:
     from sumo_scenarios.sim.world import World

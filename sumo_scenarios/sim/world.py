@@ -35,11 +35,11 @@ from sumo_scenarios.sim.common import (DT_S, EGO_ID, GRADE_SEPARATION_M, JUNCTIO
                                        STOP_LINE_SLACK_M, SUMO_CONTACT_TOLERANCE_M, VAR, actor_kind, sumo_angle,
                                        yaw_of)
 from sumo_scenarios.sim.events import make_event
-from sumo_scenarios.sim.state import (Actor, Collision, EgoState, EventFired, LightPassed, RoutePath, TrafficLight,
-                                      WorldState)
 from sumo_scenarios.sim.traffic import Traffic
-from towns import TownFiles, netfile, resolve_net
-from towns.netfile import point_on
+from sumo_scenarios.state import Actor, Collision, EgoState, EventFired, LightPassed, TrafficLight, WorldState
+from towns import TownFiles, netfile, resolve_net, routing
+from towns.lanes import point_on
+from towns.routing import Centreline
 
 _EGO_VARS = [VAR[k] for k in ("pos", "road", "lane", "lane_pos", "route_index", "edges")]
 _OPEN: list["World"] = []
@@ -70,7 +70,7 @@ class World:
         self.work_dir = Path(work_dir or self._tmp.name)
         self.work_dir.mkdir(parents=True, exist_ok=True)
         self.route = tuple(route or scenario.ego.route) or self._random_route()
-        gap = netfile.first_gap(self.files.net, self.route)
+        gap = routing.first_gap(self.files.net, self.route)
         if gap is not None:
             raise ScenarioError(scenario.source, f"ego.route[{gap + 1}]",
                                 f"an edge a car can reach from {self.route[gap]!r}", self.route[gap + 1])
@@ -85,24 +85,15 @@ class World:
                           "--time-to-teleport", "120", "--ignore-route-errors", "true",
                           "--no-step-log", "true", "--no-warnings", "true", "--xml-validation", "never",
                           "--pedestrian.model", "striping", "--max-depart-delay", "20"]
-        self.route_path: RoutePath | None = None
+        self.route_path: Centreline | None = None  # the route's centreline (towns.routing), from start()
         self._started = False
 
     # -------------------------------------------------------------- set-up
     def _random_route(self) -> tuple[str, ...]:
-        rng = random.Random(f"{self.scenario.seed}:ego_route")
-        pool = [e for e in netfile.edge_infos(self.files.net) if e.driving_lanes > 0 and e.length_m > 30]
-        best = None
-        for _ in range(200):
-            a, b = rng.choice(pool), rng.choice(pool)
-            found = netfile.shortest_path(self.files.net, a.id, b.id)
-            if found and found[1] >= self.scenario.ego.min_route_m:
-                return found[0]
-            if found and (best is None or found[1] > best[1]):
-                best = found
-        if best is None:
+        edges, _length_m = routing.seeded_route(self.files.net, self.scenario.seed, self.scenario.ego.min_route_m)
+        if not edges:
             raise WorldError(f"{self.scenario.source}: no drivable route found in {self.files.net}")
-        return best[0]
+        return edges
 
     def start(self) -> WorldState:
         """Start SUMO, spawn the ego and the scenario's fixed actors; returns the state at t = 0."""
@@ -171,10 +162,10 @@ class World:
             ev.setup(self)
         return self._observe()
 
-    def _route_path(self) -> RoutePath:
-        """The route's centreline with its lane changes, from the static network (towns.netfile.plan_route)."""
-        self.plan = netfile.plan_route(self.files.net, self.route)
-        return RoutePath(np.asarray(self.plan.xy), np.asarray(self.plan.s_m), self.route)
+    def _route_path(self) -> Centreline:
+        """The route's centreline with its lane changes, from the static network (towns.routing.plan_route)."""
+        self.plan = routing.plan_route(self.files.net, self.route)
+        return self.plan.centreline
 
     def _drivable_area(self) -> tuple[Bitmap, Bitmap]:
         """Rasters (0.2 m) of the drivable area (car lanes + junctions) and of the whole network

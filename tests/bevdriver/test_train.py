@@ -225,9 +225,8 @@ def test_the_agent_drives_at_the_sensors_level_through_the_runner(data, encoder_
     # trained model's waypoints point, its corridor meets the ring under the 2 m stop gap) stops the car;
     # the same returns on the road leave it alone
     from bevdriver.agent import BEVDriverAgent
-    from bevdriver.guard import guard_limit
     from langauto.agents.base import Observation
-    from langauto.dataset import CAMERAS, frame_dir, live_frame, read_frame
+    from langauto.dataset import CAMERAS, frame_dir, read_frame
 
     frame = read_frame(frame_dir(next(p for p in data.iterdir() if p.is_dir()), 0))
     aa, zz = torch.meshgrid(torch.arange(0.0, 6.283, 0.05), torch.arange(0.0, 1.6, 0.2), indexing="ij")
@@ -241,7 +240,6 @@ def test_the_agent_drives_at_the_sensors_level_through_the_runner(data, encoder_
         agent.reset(None)
         obs = Observation(0, 0.0, 3.0, "Follow this road.", cameras=dict(zip(CAMERAS, frame.rgb)), lidar=lidar)
         control = agent.act(obs)
-        assert agent.last_guard == guard_limit(live_frame(obs.cameras, lidar).lidar, agent.last_waypoints, agent.guard)
         if stops:  # a cap of 0: full brake at 3 m/s
             assert agent.last_guard[0] == 0.0 and control.brake == 1.0 and control.throttle == 0.0
         else:

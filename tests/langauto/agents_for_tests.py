@@ -165,7 +165,7 @@ class RouteLookupAgent(Agent):
         from langauto.routes import TIERS, default_route_file, load_routes
         from sumo_scenarios.ego import EgoMotion
         from towns import resolve_net
-        from towns.netfile import plan_route
+        from towns.routing import plan_route
 
         matches = [r for tier in TIERS for r in load_routes(default_route_file(tier))
                    if r.town == info.town and r.weather == info.weather]
@@ -173,7 +173,7 @@ class RouteLookupAgent(Agent):
         if matches:
             r = matches[0]
             plan = plan_route(resolve_net(r.town).net, r.edges)
-            self.path, self.s = np.asarray(plan.xy), np.asarray(plan.s_m)
+            self.path, self.s = plan.centreline.xy, plan.centreline.s_m
             k = int(np.searchsorted(self.s, r.start_s_m))
             d = self.path[k + 1] - self.path[k]
             x, y = np.interp(r.start_s_m, self.s, self.path[:, 0]), np.interp(r.start_s_m, self.s, self.path[:, 1])

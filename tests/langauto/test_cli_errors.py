@@ -239,12 +239,22 @@ def test_debug_adds_the_traceback(files, capsys):
     assert "Traceback" in capsys.readouterr().err
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere")
 def test_unwritable_out_is_refused(tmp_path, capsys):
+    import subprocess
+
     locked = tmp_path / "locked"
     locked.mkdir(mode=0o500)
-    assert cli(["run", "--out", str(locked / "o")]) == 2
-    assert "not writable" in capsys.readouterr().err
+    immutable = False
+    if os.geteuid() == 0:  # root writes through modes: an immutable folder (ext4's chattr +i) stops root too
+        immutable = subprocess.run(["chattr", "+i", str(locked)], capture_output=True).returncode == 0
+        if not immutable:
+            pytest.skip("running as root on a file system without immutable folders")
+    try:
+        assert cli(["run", "--out", str(locked / "o")]) == 2
+        assert "not writable" in capsys.readouterr().err
+    finally:
+        if immutable:
+            subprocess.run(["chattr", "-i", str(locked)], check=True)
 
 
 def test_console_script_prints_one_line(files):

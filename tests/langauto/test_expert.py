@@ -8,10 +8,11 @@ import pytest
 
 from langauto.agents import Observation, RouteInfo, RoutePlan
 from langauto.agents.expert import ExpertAgent
-from sumo_scenarios.sim.state import Actor, EgoState, WorldState
+from sumo_scenarios.state import Actor, EgoState, WorldState
+from towns.routing import Centreline
 
 XY = np.stack([np.arange(0.0, 201.0), np.zeros(201)], axis=1)  # (201, 2)
-PLAN = RoutePlan("r", 190.0, XY, XY[:, 0].copy(), 5.0, 195.0, ((40.0, 55.0),))
+PLAN = RoutePlan("r", 190.0, Centreline(XY, XY[:, 0].copy()), 5.0, 195.0, ((40.0, 55.0),))
 
 
 def ego_at(x: float, speed: float) -> EgoState:
@@ -65,7 +66,7 @@ def test_a_standing_car_ahead_in_the_lane_stops_it():
 
 # a route that moves one lane left (3.5 m) between 40 m and 55 m, no junction
 _Y = 1.75 * (1.0 - np.cos(np.pi * np.clip((np.arange(0.0, 201.0) - 40.0) / 15.0, 0.0, 1.0)))  # smooth
-CHANGE = RoutePlan("c", 190.0, np.stack([np.arange(0.0, 201.0), _Y], axis=1), np.arange(0.0, 201.0), 5.0, 195.0,
+CHANGE = RoutePlan("c", 190.0, Centreline(np.stack([np.arange(0.0, 201.0), _Y], axis=1), np.arange(0.0, 201.0)), 5.0, 195.0,
                    lane_change_spans_m=((40.0, 55.0),))
 
 
@@ -129,7 +130,7 @@ def _turn_plan(radius_m: float, step_deg: float) -> RoutePlan:
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
     s1 = np.arange(0.0, s[-1], 1.0)  # points 1 m apart along the chords, as the route planner gives them
     xy1 = np.stack([np.interp(s1, s, xy[:, 0]), np.interp(s1, s, xy[:, 1])], axis=1)
-    return RoutePlan("r", float(s1[-1]), xy1, s1, 0.0, float(s1[-1]) - 1.0, ())
+    return RoutePlan("r", float(s1[-1]), Centreline(xy1, s1), 0.0, float(s1[-1]) - 1.0, ())
 
 
 def test_curve_speed_follows_the_bend_not_the_kinks_of_its_chords():
@@ -188,7 +189,7 @@ def _kinked_corner() -> RoutePlan:
         xy.append((x + math.cos(math.radians(h)), y + math.sin(math.radians(h))))
     xy = np.array(xy)
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
-    return RoutePlan("k", float(s[-1]), xy, s, 5.0, float(s[-1]) - 3.0, ((28.0, 44.0),))
+    return RoutePlan("k", float(s[-1]), Centreline(xy, s), 5.0, float(s[-1]) - 3.0, ((28.0, 44.0),))
 
 
 def _outside_overshoot_m(plan: RoutePlan) -> float:
@@ -197,7 +198,7 @@ def _outside_overshoot_m(plan: RoutePlan) -> float:
 
     agent, p = ExpertAgent(), EgoParams()
     agent.reset(RouteInfo("Town01", "ClearNoon", "", plan))
-    m, pts, worst = EgoMotion(5.0, 0.0, 0.0, 4.0), plan.path_xy, 0.0
+    m, pts, worst = EgoMotion(5.0, 0.0, 0.0, 4.0), plan.centreline.xy, 0.0
     for k in range(150):
         ego = EgoState(m.x_m, m.y_m, m.yaw_rad, m.speed_mps, 0.0, m.steer_rad, p.length_m, p.width_m, "a_b", 0, 0.0, True)
         st = WorldState(k, k * 0.1, ego, (), (), (), (), (), ())

@@ -3,7 +3,7 @@
 import pytest
 
 from langauto.episode import EpisodeLog, StepRecord
-from langauto.metrics import PENALTY, RC_WINDOW, evaluate, timeout_s
+from langauto.metrics import PENALTY, evaluate, timeout_s
 
 ROUTE = [(float(x), 0.0) for x in range(101)]  # 101 waypoints, 1 m apart
 
@@ -93,10 +93,11 @@ def test_timeout_freezes_route_completion():
 def test_route_completion_is_lb10s_forward_plane_rule_with_a_window():
     # beside the route counts (LB-1.0's RouteCompletionTest has no distance test: InRouteTest ends such a run)
     beside = log_of([0.0] + [50.0] * 5, termination="timeout", per_step={k: {"y_m": 20.0} for k in range(1, 6)})
-    # but the current waypoint moves at most RC_WINDOW ahead per step: 5 steps from waypoint 0 reach 20
-    assert evaluate(beside).rc == pytest.approx(5 * RC_WINDOW)
+    # but LB-1.0 looks 2 waypoints ahead per 0.05 s tick; our 0.1 s step is two ticks, so the current waypoint
+    # moves at most 4 ahead per step: 5 steps from waypoint 0 reach waypoint 20 (20 m of the route's 100)
+    assert evaluate(beside).rc == pytest.approx(20.0)
     behind = log_of([0.0, 30.0, 20.0], termination="timeout")  # backing off does not undo progress
-    assert evaluate(behind).rc == pytest.approx(2 * RC_WINDOW)
+    assert evaluate(behind).rc == pytest.approx(8.0)
 
 
 def test_route_completion_weights_waypoints_by_distance():

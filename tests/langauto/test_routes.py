@@ -7,7 +7,7 @@ from langauto.routes import (DEFAULT_COUNTS, HOLDOUT_TOWN, TIERS, Route, default
                              manoeuvres, save_routes, training_routes)
 from sumo_scenarios.weather import HELD_OUT
 from towns import TOWN_NAMES, build_town
-from towns.netfile import plan_route
+from towns.routing import plan_route
 
 pytestmark = pytest.mark.sumo
 
@@ -67,7 +67,7 @@ def test_roundabout_exit_numbers():
     net = build_town("Town03").net
     # from the south arm: east arm is the first exit, north the second, west the third
     for exit_node, number in (("g32", 1), ("g23", 2), ("g02", 3)):
-        from towns.netfile import shortest_path
+        from towns.routing import shortest_path
 
         edges = shortest_path(net, "g21_ra_s", [e for e in ("ra_e_g32", "ra_n_g23", "ra_w_g02")
                                                 if e.endswith(exit_node)][0])[0]
@@ -85,7 +85,7 @@ def test_plan_route_is_continuous_and_one_metre():
     plan = plan_route(build_town("Town05").net, ("g01_g11", "g11_g12", "g12_g22"))
     import numpy as np
 
-    xy = np.asarray(plan.xy)
+    xy = plan.centreline.xy
     steps = np.linalg.norm(np.diff(xy, axis=0), axis=1)
     assert steps.max() < 1.01 and plan.length_m == pytest.approx(np.sum(steps), rel=1e-3)  # chords of curves
     assert plan.steps[0].start_s_m == 0.0 and plan.steps[-1].end_s_m == pytest.approx(plan.length_m, abs=1.0)

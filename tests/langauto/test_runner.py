@@ -130,3 +130,39 @@ def test_a_run_config_comes_back_from_its_plain_data():
                     agent_options={"guard": True}, route_seed=11, video_dir="v")
     back = RunConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))  # as config.json and a pool task carry it
     assert back == cfg and back.instructions == PRESETS["no_mislead"] and back.agent_options == {"guard": True}
+
+
+@pytest.mark.slow
+@pytest.mark.sumo
+def test_a_run_killed_outright_resumes_to_the_rows_of_one_that_was_not(tmp_path):
+    """SIGKILL to `langauto run` and its route processes once a route is written; the same command again
+    finishes the rest and the file equals that of a run never interrupted (but for the timing fields)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    def command(out):
+        return [sys.executable, "-m", "langauto.cli", "run", "--agent", "baseline", "--tier", "tiny", "--towns",
+                "Town02", "--reps", "2", "--workers", "1", "--quiet", "--out", str(out)]
+
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(command(killed), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    results = killed / "results.jsonl"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not (results.exists() and results.read_text().count("\n") >= 1):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    first = read_results(results)
+    assert 1 <= len(first) < 4  # killed part-way: a row written, not all of them
+    assert subprocess.run(command(killed), capture_output=True, timeout=600).returncode == 0
+    clean = tmp_path / "clean"
+    assert subprocess.run(command(clean), capture_output=True, timeout=600).returncode == 0
+
+    def scored(path):
+        return [{k: v for k, v in r.items() if k not in TIMING_FIELDS} for r in read_results(path / "results.jsonl")]
+
+    assert len(scored(killed)) == 4 and scored(killed) == scored(clean)

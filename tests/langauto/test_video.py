@@ -21,7 +21,7 @@ class WaypointsAgent(ExpertAgent):
 
     def act(self, obs):
         control = super().act(obs)
-        e, path = obs.state.ego, self.info.path_xy
+        e, path = obs.state.ego, self.info.centreline.xy
         k = int(np.argmin(np.hypot(path[:, 0] - e.x_m, path[:, 1] - e.y_m)))
         ahead = path[k + 3: k + 16: 3] - (e.x_m, e.y_m)
         c, s = math.cos(e.yaw_rad), math.sin(e.yaw_rad)

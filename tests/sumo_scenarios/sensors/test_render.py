@@ -15,7 +15,7 @@ from sumo_scenarios.sensors.raycast import require_embree
 from sumo_scenarios.sensors.render import Sensors
 from sumo_scenarios.sensors.rig import CameraConfig, LidarConfig, RigConfig, lmdrive
 from sumo_scenarios.sensors.scene import load_scene
-from sumo_scenarios.sim.state import Actor, EgoState, WorldState
+from sumo_scenarios.state import Actor, EgoState, WorldState
 from sumo_scenarios.weather import HELD_OUT, WEATHERS, look, split_weathers
 from towns.compile import compile_spec
 from towns.spec import NetSpec

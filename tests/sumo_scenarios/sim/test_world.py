@@ -34,7 +34,7 @@ class Follower:
         from langauto.agents.baseline import BaselineAgent
 
         self.agent = BaselineAgent()
-        self.agent.reset(RouteInfo("", "", "", RoutePlan("test", path.length_m, path.xy, path.s_m, 0.0, path.length_m)))
+        self.agent.reset(RouteInfo("", "", "", RoutePlan("test", path.length_m, path, 0.0, path.length_m)))
 
     def act(self, st) -> Control:
         from langauto.agents import Observation
@@ -166,7 +166,7 @@ def test_red_light_crossing_is_reported():
                 break
         assert passed and passed[0].tls_id == "b1"
         assert passed[0].state in ("red", "yellow", "green")
-        assert st.red_lights_crossed == tuple(p for p in st.lights_passed if p.state == "red")
+        assert st.red_lights_crossed == ((passed[0],) if passed[0].state == "red" else ())
 
 
 @pytest.mark.parametrize("name,kind,actor", [
@@ -214,7 +214,7 @@ def test_route_path_is_one_metre_centreline():
         path = world.route_path
         steps = np.diff(path.s_m)
         assert np.all(steps <= 1.0 + 1e-9) and path.length_m > 150.0
-        assert path.edges == ("c00_b1", "b1_b2", "b2_bw")
+        assert world.route == ("c00_b1", "b1_b2", "b2_bw")
 
 
 def test_sumo_route_follows_where_the_ego_actually_drives():
@@ -317,7 +317,7 @@ def test_traffic_is_inserted_around_the_ego_not_onto_it():
 def test_a_contact_sumo_reports_counts_only_where_our_boxes_meet():
     """SUMO's ego box bends along its (chord) lane: its reports are checked against our boxes."""
     from sumo_scenarios.geometry import box_points
-    from sumo_scenarios.sim.state import Actor
+    from sumo_scenarios.state import Actor
     from sumo_scenarios.sim.world import boxes_bear_out
 
     ego = box_points(0.0, 0.0, 0.0, 4.9, 2.1)

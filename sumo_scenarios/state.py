@@ -1,15 +1,13 @@
 """What the World hands out: frozen dataclasses in SI units, world frame.
 
 World frame: SUMO's x (east) / y (north) in metres, yaw in radians counter-clockwise
-from +x. Positions are box centres. No SUMO here: these are plain data.
+from +x. Positions are box centres. No SUMO here: plain data, importable without libsumo
+(agents type their observations with them); the route's centreline is ``towns.routing.Centreline``.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-
-import numpy as np
 
 
 @dataclass(frozen=True)
@@ -118,23 +116,3 @@ class WorldState:
     @property
     def red_lights_crossed(self) -> tuple[LightPassed, ...]:
         return tuple(lp for lp in self.lights_passed if lp.state == "red")
-
-
-@dataclass(frozen=True)
-class RoutePath:
-    """Centreline of the ego's route through lanes and junctions: (N, 2) points about 1 m apart, arc length (N,)."""
-
-    xy: np.ndarray
-    s_m: np.ndarray
-    edges: tuple[str, ...]
-
-    @property
-    def length_m(self) -> float:
-        return float(self.s_m[-1])
-
-    def pose_at(self, s_m: float) -> tuple[float, float, float]:
-        s = min(max(s_m, 0.0), self.length_m)
-        x, y = np.interp(s, self.s_m, self.xy[:, 0]), np.interp(s, self.s_m, self.xy[:, 1])
-        i = int(np.clip(np.searchsorted(self.s_m, s), 1, len(self.s_m) - 1))
-        d = self.xy[i] - self.xy[i - 1]
-        return float(x), float(y), math.atan2(d[1], d[0])
