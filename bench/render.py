@@ -1,7 +1,9 @@
 """Renderer benchmark: 200 frames of a Town10 scenario with traffic.
 
 1. Drives the scenario once (the baseline, through the rollout) and keeps each step's world state and signal states.
-2. Default rig (4 x 160x120 cameras, 32 x 360 LiDAR), one process: frames/s.
+2. Default rig (4 x 160x120 cameras, 32 x 360 LiDAR), one process: frames/s, the full frame (labels,
+   birdview, depth and semantic images) and the RGB + LiDAR a ``sensors`` agent reads alone
+   (``sensors_frame=``: its time over the full frame's; target <= 0.6).
 3. LMDrive rig at 224x224 (4 cameras, 64 x 900 LiDAR), one process: frames/s, and the same rays
    cast straight through Embree (the static town and the frame's actors, every ray through
    both, no shading, labels or culling): the ratio of a sensor frame to that raw cast.
@@ -99,6 +101,12 @@ def main() -> None:
     _render_chunk(states)
     fps_default = len(states) / (time.perf_counter() - t0)
     print(f"default rig, 1 process:        {fps_default:6.1f} frames/s")
+    t0 = time.perf_counter()
+    for st, sig in states:
+        _SENSORS.render(st, sig, labels=False)
+    fps_sensors = len(states) / (time.perf_counter() - t0)
+    print(f"default rig, RGB + LiDAR only (what a sensors agent reads): {fps_sensors:6.1f} frames/s "
+          f"(sensors_frame={fps_default / fps_sensors:.2f} x the full frame's time)")
 
     _init(files, "lmdrive", args.size)
     sensors = _SENSORS

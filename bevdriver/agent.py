@@ -30,7 +30,7 @@ class BEVDriverAgent(Agent):
     needs_sensors = True
 
     def __init__(self, checkpoint: str | None = None, threads: int = 1, blank_instruction: bool = False,
-                 safety: bool = True, guard: bool | dict = False):
+                 safety: bool = True, guard: bool | dict = False, merge_lora: bool = False):
         import torch
 
         # one thread on purpose: with a second process busy beside it, OpenMP spin-waiting made a
@@ -43,7 +43,12 @@ class BEVDriverAgent(Agent):
 
         folder = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         self.model, meta = load_checkpoint(folder)
+        if not isinstance(merge_lora, bool):
+            raise ValueError(f"merge_lora: expected true or false, got {merge_lora!r}")
+        if merge_lora:  # the adapters folded into the LLM's weights: a faster step, the same waypoints to rounding
+            self.model.merge_lora()
         self.lidar_points = int(meta.get("lidar_points", 4096))
+        self.rig = meta.get("rig", "default")  # the sensor rig its data was rendered with: langauto run renders it
         self.controller = WaypointController(PIDConfig.from_dict(meta.get("pid", {})))
         # the safety layer (not the paper's): a checkpoint with the safety heads and their rule, unless switched off
         if not isinstance(safety, bool):

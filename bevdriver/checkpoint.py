@@ -90,6 +90,10 @@ def load_checkpoint(folder: str | Path):
         points = meta.get("lidar_points", DEFAULT_LIDAR_POINTS)
         if isinstance(points, bool) or not isinstance(points, int) or not 1 <= points <= 1_000_000:
             raise ValueError(f"field lidar_points: expected an int in [1, 1000000], got {points!r}")
+        from sumo_scenarios.sensors.rig import PRESETS as RIGS
+
+        if meta.get("rig", "default") not in RIGS:
+            raise ValueError(f"field rig: expected one of {', '.join(RIGS)}, got {meta.get('rig')!r}")
     if cfg.llm.path and not (Path(cfg.llm.path) / "config.json").is_file():
         raise ValueError(f"{folder}/config.json: field model.llm.path: {cfg.llm.path} is not a Hugging Face "
                          "model folder")

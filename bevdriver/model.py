@@ -227,6 +227,15 @@ class BEVDriver(nn.Module):
         return total, parts
 
     # ---- closed loop ------------------------------------------------------------------------------
+    def merge_lora(self) -> bool:
+        """For inference only: fold the LoRA adapters into the LLM's weights (peft's ``merge_and_unload``),
+        one matrix product per layer instead of three; the waypoints agree with the adapters' to float
+        rounding. Returns whether there was anything to merge. The model cannot be trained on after it."""
+        if not hasattr(self.llm, "merge_and_unload"):
+            return False
+        self.llm = self.llm.merge_and_unload()
+        return True
+
     def new_episode(self) -> None:
         """Forget the history (and switch to eval mode: ``step`` is inference)."""
         self.eval()
@@ -234,7 +243,7 @@ class BEVDriver(nn.Module):
         self._instruction: str | None = None
         self._text: tuple | None = None  # (q_ids, q_mask, llm_text, llm_mask) of the current instruction
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def step(self, cameras, lidar, speed_mps: float, instruction: str, timings: dict | None = None
              ) -> "StepOutput":
         """One closed-loop step. cameras: (4, H, W, 3) uint8 (front, left, right, rear; numpy or tensor) or a

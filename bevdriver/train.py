@@ -432,6 +432,10 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     run_file.write_text(json.dumps(stamp, indent=1))
     torch.manual_seed(cfg.seed)
     model, heads, opt, peaks, init_meta = build(cfg, init)
+    rig = D.dataset_rig(data)  # the checkpoint names the rig its data was rendered with
+    if init and init_meta.get("rig", "default") != rig:
+        raise ValueError(f"{data} was rendered with the {rig!r} rig, --init {init} trained on the "
+                         f"{init_meta.get('rig', 'default')!r} rig: train on data of one rig")
     start = 0
     state_file = out / "state.pt"
     if state_file.exists():  # resume after a kill (an unreadable state.pt: delete it to start over)
@@ -507,7 +511,7 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     pid = PIDConfig.from_dict(init_meta.get("pid", {}))
     pid = dataclasses.replace(pid, max_speed_mps=cfg.max_speed_mps or pid.max_speed_mps,  # --init's settings kept
                               brake_flag_min_speed_mps=BRAKE_MOVING_MPS)
-    extra = {"trained": {"stage": cfg.stage, "steps": cfg.steps, "data": stamp["data"]}}
+    extra = {"trained": {"stage": cfg.stage, "steps": cfg.steps, "data": stamp["data"]}, "rig": rig}
     if model.safety_head is not None and cfg.stage == "pipeline" and "safety" in init_meta:
         extra["safety"] = init_meta["safety"]  # the encoder stayed frozen: the safety heads still read it
     elif model.safety_head is not None:  # the encoder moved (or no rule came with it): fit them again

@@ -9,6 +9,7 @@ are checked where they are parsed (their ``type=``), before anything runs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -52,20 +53,32 @@ def check_agent_importable(name: str) -> None:
         raise UsageError(f"langauto run: argument --agent: cannot import {module}{hint}: {last}")
 
 
-def check_agent_starts(cfg) -> None:
+def check_agent_starts(cfg) -> str | None:
     """Start ``cfg``'s agent once with its options (through the process boundary, as a route would) and
     close it, so an agent that cannot start (an unknown option, a broken checkpoint) fails the command
-    with one error instead of every route; UsageError otherwise."""
+    with one error instead of every route; UsageError otherwise. Returns the rig the agent declares
+    it was trained on (None: any)."""
     from langauto.agents.process import AgentFailure, start_agent
 
     try:
-        start_agent(cfg.agent, cfg.agent_options, cfg.agent_step_timeout_s, cfg.agent_first_step_timeout_s).close()
+        agent = start_agent(cfg.agent, cfg.agent_options, cfg.agent_step_timeout_s, cfg.agent_first_step_timeout_s)
+        agent.close()
+        return agent.rig
     except AgentFailure as exc:
         raise UsageError(f"langauto run: the agent {cfg.agent!r} does not start: "
                          f"{(exc.detail.strip().splitlines() or ['(no message)'])[0]}") from None  # not its traceback
     except Exception as exc:  # one of ours, built in this process
         raise UsageError(f"langauto run: the agent {cfg.agent!r} does not start: {type(exc).__name__}: "
                          f"{one_line(exc)}") from None
+
+
+def _stored_rig(out: Path) -> str | None:
+    """The rig a resumed run folder was started with (its config.json), if any."""
+    try:
+        rig = json.loads((out / "config.json").read_text())["run"]["rig"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return rig if isinstance(rig, str) else None
 
 
 def _towns_build(args) -> int:
@@ -305,14 +318,20 @@ def _run(args) -> int:
     options = _agent_options(args)
     cfg = RunConfig(agent=args.agent, reps=args.reps, seed=args.seed,
                     instructions=INSTRUCTION_PRESETS[args.instructions], traffic_scale=args.traffic_scale,
-                    pedestrians=args.pedestrians, rig=args.rig,
+                    pedestrians=args.pedestrians, rig=args.rig or _stored_rig(Path(args.out)) or "default",
                     record_dir=str(Path(args.out) / "recordings") if args.record else "",
                     wall_timeout_s=args.wall_timeout_s, agent_options=options,
                     agent_step_timeout_s=args.agent_step_timeout_s,
                     agent_first_step_timeout_s=args.agent_first_step_timeout_s, episode_logs=args.episode_logs,
                     route_seed=args.route_seed, video_dir=str(Path(args.out) / "videos") if args.video else "")
     if not args.address and pending_runs(routes, cfg.reps, Path(args.out)):  # before any route runs (a cluster's
-        check_agent_starts(cfg)  # workers, not this machine, start it there; a finished run resumes with none)
+        trained_on = check_agent_starts(cfg)  # workers, not this machine, start it there; a finished run resumes
+        if trained_on and args.rig and args.rig != trained_on and not args.rig_override:  # with none)
+            raise UsageError(f"langauto run: argument --rig: the agent {args.agent!r} was trained on the "
+                             f"{trained_on!r} rig, not {args.rig!r}: leave --rig out (it renders the agent's "
+                             "rig), or add --rig-override to render another one")
+        if trained_on and not args.rig:
+            cfg = dataclasses.replace(cfg, rig=trained_on)
     rows = run_benchmark(routes, cfg, Path(args.out), workers=args.workers, progress=not args.quiet,
                          backend=args.backend, address=args.address)
     paths = write_reports(rows, Path(args.out), f"LangAuto-SUMO: {args.agent}, {', '.join(args.tier)}")
@@ -462,7 +481,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--traffic-scale", type=nonneg_float(4.0), default=0.5,
                      help="share of LMDrive's background vehicles, in [0, 4]")
     run.add_argument("--pedestrians", type=nonneg_int(1000), default=40, help="pedestrians walking in the town")
-    run.add_argument("--rig", choices=["default", "lmdrive"], default="default", help="sensor rig for sensor agents")
+    run.add_argument("--rig", choices=["default", "lmdrive"],
+                     help="sensor rig (default: the one the agent was trained on, if it says; else default)")
+    run.add_argument("--rig-override", action="store_true",
+                     help="render --rig even where the agent was trained on another rig")
     run.add_argument("--record", action="store_true", help="one rerun file per route in OUT/recordings")
     run.add_argument("--video", action="store_true",
                      help="one MP4 per route in OUT/videos: the cameras, birdview, LiDAR and a heads-up strip")

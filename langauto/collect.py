@@ -255,7 +255,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
     (ep_dir / "clips.json").write_text(json.dumps(clips, indent=1))
     summary = {"route_id": route.id, "town": route.town, "weather": route.weather, "split": split,
                "frames": n_frames, "clips": len(clips["clips"]), "seconds": round(time.perf_counter() - t0, 2),
-               "completed": completed, "format": FORMAT, "disturbances": disturbances(cfg)}
+               "completed": completed, "format": FORMAT, "disturbances": disturbances(cfg), "rig": cfg.rig}
     done.write_text(json.dumps(summary, indent=1))
     return summary
 
@@ -422,6 +422,9 @@ def collect(routes: list[Route], out_dir: Path, cfg: CollectConfig = CollectConf
         if ep.get("format") != FORMAT:
             raise ValueError(f"{out_dir} holds episodes of another recorder format ({done}: "
                              f"{ep.get('format')!r}, this one writes {FORMAT}): use a new --out folder")
+        if D.episode_rig(ep) != cfg.rig:
+            raise ValueError(f"{out_dir} holds episodes rendered with another rig ({done}: {D.episode_rig(ep)!r}, "
+                             f"asked for {cfg.rig!r}): use a new --out folder")
         if ep.get("disturbances", disturbances(cfg)) != disturbances(cfg):
             raise ValueError(f"{out_dir} holds episodes collected with other disturbances ({done}: "
                              f"{ep['disturbances']}, asked for {disturbances(cfg)}): use a new --out folder")

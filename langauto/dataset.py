@@ -292,6 +292,24 @@ def read_birdview(folder: str | Path) -> np.ndarray:
     return _read_png(Path(folder) / BIRDVIEW_FILE).astype(np.uint8)
 
 
+def episode_rig(episode: dict) -> str:
+    """The sensor rig an episode was rendered with (its episode.json's ``rig``; an episode recorded before
+    the field was written had the recorder's default rig, ``default``)."""
+    rig = episode.get("rig", "default")
+    if not isinstance(rig, str):
+        raise ValueError(f"episode {episode.get('route_id', '?')}: field rig: expected a rig name, got {rig!r}")
+    return rig
+
+
+def dataset_rig(root: str | Path) -> str:
+    """The one rig a dataset folder's episodes (its index.json) were rendered with (ValueError for a mix)."""
+    index = Path(root) / "index.json"
+    rigs = {episode_rig(ep) for ep in read_json(index, list)} if index.exists() else set()
+    if len(rigs) > 1:
+        raise ValueError(f"{root}: episodes rendered with several rigs ({', '.join(sorted(rigs))}): one per dataset")
+    return rigs.pop() if rigs else "default"
+
+
 def light_class(state: str) -> int:
     """Index in LIGHT_CLASSES of a light label ('red', 'yellow', 'green', 'off' or 'none'; 'off' is 'none')."""
     name = "none" if state == "off" else state

@@ -18,6 +18,8 @@ from its log (tested).
   sum to its DS / 100); ``info`` has ``rc``, ``is``, ``ds`` (percent), ``infractions`` (counts so far),
   ``new_infractions`` and ``off_route_pct``, and at the end ``result``, the row ``langauto run``
   writes. The last step's reward uses the row itself, so the sum is the episode's exact DS.
+- ``reset``'s ``info``: the route's id, town, weather and scenario seed at the ``labels`` level;
+  nothing at ``sensors`` (those name the route in the committed files).
 - **Ends**: ``terminated`` for completed, route deviation, agent blocked and an invalid control;
   ``truncated`` for the route's timeout (0.8 s per metre + 5 s).
 - ``out_dir``: keep each episode's log in ``OUT/episodes`` and its row in ``OUT/results.jsonl``, so
@@ -167,11 +169,13 @@ class LangAutoEnv(gym.Env):
         self._log_path, self._route, self._rep = log_path, route, rep
         self._score, self._new = RunningScore(course.log, course.framed.waypoints), []
         sensors = open_sensors(self._world, sc, self.cfg.rig) if self.sensors or self.render_mode else None
-        self._ro = Rollout(self._world, st, course, sensors=sensors, hooks=[self._log_step])
+        self._ro = Rollout(self._world, st, course, sensors=sensors, hooks=[self._log_step],
+                           labels=self.access == "labels" or self.render_mode is not None)
         self._prev = 0.0
         self._done = False
         self._observed = self._ro.observe(self.access)
-        return self._obs(0), {"route_id": route.id, "town": route.town, "weather": route.weather, "seed": sc.seed}
+        names = {"route_id": route.id, "town": route.town, "weather": route.weather, "seed": sc.seed}
+        return self._obs(0), (names if self.access != "sensors" else {})  # sensors: nothing that names the route
 
     def _log_step(self, t: Tick) -> None:
         """The rollout's hook: the episode log's line written, the running score updated."""

@@ -219,13 +219,14 @@ class Rollout:
 
     ``ends(waypoints, passed, record, slow_steps) -> str`` is the route-end rule (the benchmark's by
     default); ``max_steps`` defaults to the course's timeout; ``sensors`` (a ``Sensors``) renders a
-    frame before each step, for the driver, the hooks or both.
+    frame before each step, for the driver, the hooks or both: with ``labels`` (depth, semantic images,
+    birdview, the label grids) or, without, only the RGB and LiDAR a ``sensors`` agent reads.
     """
 
     def __init__(self, world: World, state: WorldState, course: Course, *, sensors=None, hooks=(),
-                 ends=route_end, max_steps: int | None = None):
+                 ends=route_end, max_steps: int | None = None, labels: bool = True):
         self.world, self.state, self.course = world, state, course
-        self.sensors, self.hooks, self.ends = sensors, list(hooks), ends
+        self.sensors, self.hooks, self.ends, self.labels = sensors, list(hooks), ends, labels
         self.max_steps = course.max_steps if max_steps is None else max_steps
         self.step_index, self.passed, self.slow = 0, 0, 0
         self.shown: Shown | None = None
@@ -243,7 +244,8 @@ class Rollout:
         self.shown = self.course.instructor.step(self.step_index, float(wp_s[min(self.passed, len(wp_s) - 1)]),
                                                  self.state)
         t1 = time.perf_counter()
-        self.frame = self.sensors.render(self.state, self.world.signal_states()) if self.sensors is not None else None
+        self.frame = (self.sensors.render(self.state, self.world.signal_states(), self.labels)
+                      if self.sensors is not None else None)
         self.timings["instruction"] += t1 - t0
         self.timings["render"] += time.perf_counter() - t1
         return self.observation(access, with_frame)

@@ -194,9 +194,11 @@ def run_route(route: Route, rep: int, cfg: RunConfig, log_path: Path | None = No
             if cfg.video_dir:
                 hooks.append(VideoHook(Path(cfg.video_dir) / f"{route.id}_rep{rep}.mp4", course, cfg.rig,
                                        f"{route.id} rep {rep}  {agent.name}"))
-            ro = Rollout(world, st, course, sensors=sensors, hooks=hooks)
-            plan = course.framed.plan if agent.access == "privileged" else None
-            trace = ro.run(agent, RouteInfo(route.town, route.weather, secrets.token_hex(8), plan))
+            # what is read: a sensors agent reads RGB and LiDAR; labels for the other levels, videos, recordings
+            labels = agent.access != "sensors" or bool(cfg.record_dir or cfg.video_dir or cfg.render_sensors)
+            ro = Rollout(world, st, course, sensors=sensors, hooks=hooks, labels=labels)
+            trace = ro.run(agent, RouteInfo.for_level(agent.access, route.town, route.weather, secrets.token_hex(8),
+                                                      course.framed.plan))
         return finish_log(writer, course.log, log_path, time.perf_counter() - t0, trace)
     finally:
         agent.close()

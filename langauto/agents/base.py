@@ -9,8 +9,9 @@ one access level, and the harness builds its :class:`Observation` with exactly t
   leaderboard rows;
 - ``privileged``: labels plus the world state and the route (centreline, junctions, stop lines).
 
-A non-privileged :class:`RouteInfo` holds the town, the weather and an opaque episode token: the
-route reaches such an agent only through the instructions. Whatever ``act`` returns, the harness
+A ``sensors`` agent's :class:`RouteInfo` holds an opaque episode token only (the town and the
+weather from the ``labels`` level up: together they name a route of the committed files): the route
+reaches such an agent only through the instructions and its sensors. Whatever ``act`` returns, the harness
 reads three numbers from it (:func:`control_numbers`) and builds its own Control
 (:func:`check_control`): non-finite numbers end the route, out-of-range ones are clamped and counted.
 """
@@ -46,10 +47,22 @@ class RoutePlan:
 
 @dataclass(frozen=True)
 class RouteInfo:
-    town: str
-    weather: str
+    town: str  # "" at the sensors level
+    weather: str  # "" at the sensors level
     episode_token: str  # random per episode: names nothing an agent could look up
     plan: RoutePlan | None = None  # privileged only
+
+    @classmethod
+    def for_level(cls, access: str, town: str, weather: str, episode_token: str,
+                  plan: RoutePlan | None = None) -> "RouteInfo":
+        """What an agent of ``access`` level is told at the start of a route: a ``sensors`` agent the token
+        only (a town and a weather name its route in the committed files), ``labels`` the names too,
+        ``privileged`` the route plan as well."""
+        if access not in ACCESS_LEVELS:
+            raise ValueError(f"access {access!r}: expected one of {', '.join(ACCESS_LEVELS)}")
+        if access == "sensors":
+            return cls("", "", episode_token)
+        return cls(town, weather, episode_token, plan if access == "privileged" else None)
 
 
 @dataclass(frozen=True)
@@ -84,6 +97,7 @@ class Agent:
     name = "agent"
     access = "sensors"  # one of ACCESS_LEVELS
     needs_sensors = False  # render cameras and LiDAR for it every step
+    rig: str | None = None  # the sensor rig preset it was trained on (langauto run renders that one); None: any
 
     def reset(self, info: RouteInfo) -> None:
         pass

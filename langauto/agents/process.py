@@ -67,6 +67,15 @@ def parse_control(body: bytes) -> tuple[tuple[float, float, float], np.ndarray |
     return CONTROL.unpack(body[:CONTROL.size]), wp
 
 
+def checked_rig(rig) -> str | None:
+    """An agent's declared rig: None or a rig preset's name (ValueError otherwise)."""
+    from sumo_scenarios.sensors.rig import PRESETS
+
+    if rig is not None and rig not in PRESETS:
+        raise ValueError(f"the agent declares rig {rig!r}: expected one of {', '.join(PRESETS)} or none")
+    return rig
+
+
 class AgentFailure(RuntimeError):
     """The agent failed its route: ``kind`` is agent_error | agent_timeout | agent_died | invalid_control."""
 
@@ -85,6 +94,7 @@ class InProcessAgent:
         self.name = getattr(self.agent, "name", name)
         self.access: str = getattr(self.agent, "access", "sensors")
         self.needs_sensors = bool(getattr(self.agent, "needs_sensors", False))
+        self.rig = checked_rig(getattr(self.agent, "rig", None))
         self.last_waypoints: np.ndarray | None = None  # (K, 2) ego frame, from the last act (videos only)
 
     def reset(self, info: RouteInfo) -> None:
@@ -139,6 +149,7 @@ class AgentProcess:
             access, agent_name, needs = hello["access"], hello["name"], hello["needs_sensors"]
             if access not in ACCESS_LEVELS or not isinstance(agent_name, str) or not isinstance(needs, bool):
                 raise ValueError(access)
+            self.rig = checked_rig(hello.get("rig"))
         except (ValueError, KeyError, TypeError, UnicodeDecodeError):
             self.close()
             raise AgentFailure("agent_error", "starting: a malformed hello") from None

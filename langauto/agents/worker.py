@@ -57,7 +57,7 @@ def main(argv: list[str]) -> int:
 
         agent = load_agent(name, options)
         hello = {"name": str(getattr(agent, "name", name)), "access": getattr(agent, "access", "sensors"),
-                 "needs_sensors": bool(getattr(agent, "needs_sensors", False))}
+                 "needs_sensors": bool(getattr(agent, "needs_sensors", False)), "rig": getattr(agent, "rig", None)}
         conn.send_bytes(b"H" + json.dumps(hello).encode())
     except Exception as exc:
         conn.send_bytes(b"E" + _error(exc))

@@ -34,8 +34,8 @@ CAR_COLOURS = ((180, 20, 20), (20, 40, 160), (200, 200, 200), (30, 30, 30), (120
 @dataclass(frozen=True)
 class CameraImage:
     rgb: np.ndarray  # (H, W, 3) uint8
-    depth_m: np.ndarray  # (H, W) float32, along the optical axis
-    semantic: np.ndarray  # (H, W) uint8 CARLA class ids
+    depth_m: np.ndarray | None  # (H, W) float32, along the optical axis (None: rendered without labels)
+    semantic: np.ndarray | None  # (H, W) uint8 CARLA class ids (None: rendered without labels)
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class SensorFrame:
     cameras: dict[str, CameraImage]
     lidar: np.ndarray  # (P, 4) float32: x, y, z (ego frame, m), intensity 0..1
     lidar_semantic: np.ndarray  # (P,) uint8
-    labels: Labels
+    labels: Labels | None  # None: rendered without labels (RGB and LiDAR only, what a sensors agent reads)
 
 
 def actor_geometry(actors, lamp_free: bool = True):
@@ -153,7 +153,7 @@ class Sensors:
         dirs = self._dirs_e @ rot_t  # (N, 3)
         return origins, np.ascontiguousarray(dirs), [b.sl for b in self._bundles]
 
-    def _candidates(self, ego, dyn: DynamicScene, t_static: np.ndarray) -> np.ndarray:
+    def _candidates(self, ego, dyn: DynamicScene, t_static: np.ndarray, birdview: bool = True) -> np.ndarray:
         """Rays that may reach an actor before their static hit (the rest skip the actor scene).
 
         For each sensor: rays whose azimuth falls in an actor's footprint circle as seen from the
@@ -166,6 +166,8 @@ class Sensors:
         top_z = dyn.top_z_m - ego.z_m  # the highest actor roof, relative to the road under the ego
         out = []
         for b in self._bundles:
+            if b.down and not birdview:
+                continue
             if b.down:
                 inside = np.zeros(b.sl.stop - b.sl.start, dtype=bool)
                 xy = self._orig_e[b.sl, :2]
@@ -193,34 +195,44 @@ class Sensors:
             out.append(b.sl.start + idx)
         return np.sort(np.concatenate(out)) if out else np.zeros(0, dtype=int)
 
-    def render(self, state, signals: dict[str, str] | None = None) -> SensorFrame:
-        """Render ``state`` (a WorldState); ``signals`` maps tls id -> SUMO state string (e.g. 'GGrr')."""
+    def render(self, state, signals: dict[str, str] | None = None, labels: bool = True) -> SensorFrame:
+        """Render ``state`` (a WorldState); ``signals`` maps tls id -> SUMO state string (e.g. 'GGrr').
+
+        ``labels=False`` renders only what a ``sensors`` agent reads: the cameras' RGB and the LiDAR (the
+        same arrays as with labels); no birdview rays, no depth or semantic images, no labels."""
         ego = state.ego
         origins, dirs, slices = self.rays(ego)
+        if not labels:  # the birdview's rays come last
+            origins, dirs = origins[: self._bev.start], dirs[: self._bev.start]
         dyn = DynamicScene(*actor_geometry(state.actors))
-        hits = self.caster.cast(origins, dirs, dyn, lambda t: self._candidates(ego, dyn, t))
+        hits = self.caster.cast(origins, dirs, dyn, lambda t: self._candidates(ego, dyn, t, labels))
         self._dyn_rgb = dyn.rgb
         lit_dynamic = self._lit_table(dyn.normals, dyn.rgb)
         lamp_rgb = self._lamp_colours(signals or {})
         rng = np.random.default_rng([self.seed, state.step])
         n_cam = len(self.rig.cameras)
         cam_sl = slice(0, slices[n_cam - 1].stop) if n_cam else slice(0, 0)
-        shaded, depth = self._shade(hits, cam_sl, dirs[cam_sl], lamp_rgb, ego, lit_dynamic)
+        shaded, depth = self._shade(hits, cam_sl, dirs[cam_sl], lamp_rgb, ego, lit_dynamic, labels)
         cams = {}
         for k, cam in enumerate(self.rig.cameras):
             sl = slice(slices[k].start - cam_sl.start, slices[k].stop - cam_sl.start)
             img = shaded[sl].reshape(cam.height, cam.width, 3)
             if self.look.rain > 0:
                 img = _rain_streaks(img, self.look.rain, rng)
-            cams[cam.name] = CameraImage((np.sqrt(img) * 255.0 + 0.5).astype(np.uint8),  # gamma 2
-                                         depth[sl].reshape(cam.height, cam.width),
+            rgb = (np.sqrt(img) * 255.0 + 0.5).astype(np.uint8)  # gamma 2
+            if not labels:
+                cams[cam.name] = CameraImage(rgb, None, None)
+                continue
+            cams[cam.name] = CameraImage(rgb, depth[sl].reshape(cam.height, cam.width),
                                          hits.sem[slices[k]].reshape(cam.height, cam.width))
         lid_sl = slices[n_cam]
         lidar, lidar_sem = self._lidar(hits, lid_sl, dirs[lid_sl], rng)
+        if not labels:
+            return SensorFrame(state.step, self.look.name, cams, lidar, lidar_sem, None)
         bev = np.where(np.isfinite(hits.t_m[self._bev]), hits.sem[self._bev], S.UNLABELED).reshape(
             self.rig.bev_size, self.rig.bev_size)
-        labels = compute_labels(state, self.scene.geometry, bev)
-        return SensorFrame(state.step, self.look.name, cams, lidar, lidar_sem, labels)
+        return SensorFrame(state.step, self.look.name, cams, lidar, lidar_sem,
+                           compute_labels(state, self.scene.geometry, bev))
 
     # -------------------------------------------------------------- shading
     def _sun_dir(self) -> np.ndarray:
@@ -274,24 +286,27 @@ class Sensors:
             out[:, side] = albedo * (self._amb_rgb * sky_light + self._sun_rgb * lam)
         return out
 
-    def _shade(self, hits, sl: slice, dirs: np.ndarray, lamp_rgb: np.ndarray, ego, lit_dynamic: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray]:
-        """Linear RGB (n, 3) and optical-axis depth (n,) of every camera pixel (all cameras at once)."""
+    def _shade(self, hits, sl: slice, dirs: np.ndarray, lamp_rgb: np.ndarray, ego, lit_dynamic: np.ndarray,
+               with_depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """Linear RGB (n, 3) and optical-axis depth (n,; None unless ``with_depth``) of every camera pixel
+        (all cameras at once)."""
         w = self.look
         t = hits.t_m[sl]
         hit = np.isfinite(t)
         sem = hits.sem[sl]
         prim = np.maximum(hits.prim[sl], 0)
         back = (np.einsum("ij,ij->i", hits.ng[sl], dirs) > 0).astype(np.intp)  # (n,) we see the normal's back
-        colour = self._lit_static[prim, back]  # (n, 3)
-        dyn = np.flatnonzero(hits.dynamic[sl])
+        on_actor = hits.dynamic[sl]
+        static_prim = np.where(on_actor, 0, prim)  # an actor's triangle index is not a static one
+        colour = self._lit_static[static_prim, back]  # (n, 3)
+        dyn = np.flatnonzero(on_actor)
         if len(dyn):
             colour[dyn] = lit_dynamic[prim[dyn], back[dyn]]
         tt = np.where(hit, t, np.float32(1e4))
         if w.night:  # the ego's headlights: a cone ahead of the car, falling off with distance
             fwd = np.array([math.cos(ego.yaw_rad), math.sin(ego.yaw_rad), 0.0], dtype=np.float32)
             cone = np.clip((dirs @ fwd - 0.75) * 4.0, 0.0, 1.0)
-            albedo = self.scene.rgb[prim].astype(np.float32)  # (n, 3)
+            albedo = self.scene.rgb[static_prim].astype(np.float32)  # (n, 3)
             if len(dyn):
                 albedo[dyn] = self._dyn_rgb[prim[dyn]]
             colour += albedo * (cone * (1.6 / 255.0) / (1.0 + (tt / 18.0) ** 2))[:, None]
@@ -308,6 +323,8 @@ class Sensors:
         miss = np.flatnonzero(~hit)
         colour[miss] = self._sky(dirs[miss])
         np.clip(colour, 0.0, 1.0, out=colour)
+        if not with_depth:
+            return colour, None
         # depth along each camera's optical axis: the pixel ray's component along it
         depth = np.full(len(t), SKY_DEPTH_M, dtype=np.float32)
         offset = 0

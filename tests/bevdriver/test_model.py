@@ -230,3 +230,29 @@ def test_fitting_the_flag_alone_survives_a_batch_with_nothing_scored():
     total, parts = model.loss(out, torch.zeros(1, 2, 5, 2), torch.zeros(1, 2, dtype=torch.long), brake=standing)
     total.backward()  # only the flag trains: the loss still has a graph
     assert "brake_ce" not in parts and all(p.grad is not None for p in model.brake_head.parameters())
+
+
+def test_merged_lora_steps_to_the_adapters_waypoints():
+    """The committed checkpoint with its LoRA adapters folded into the LLM (the agent's merge_lora option)
+    answers a 20-step drive with the waypoints of the adapters, to float rounding."""
+    import copy
+
+    from bevdriver.agent import DEFAULT_CHECKPOINT
+    from bevdriver.checkpoint import load_checkpoint
+
+    base, _meta = load_checkpoint(DEFAULT_CHECKPOINT)
+    merged = copy.deepcopy(base)
+    assert merged.merge_lora() and not hasattr(merged.llm, "merge_and_unload")
+    assert not merged.merge_lora()  # nothing left to merge
+    rng = np.random.default_rng(0)
+    h, w = base.cfg.encoder.image_hw
+    for m in (base, merged):
+        m.new_episode()
+    for k in range(20):
+        cams = rng.integers(0, 255, (4, h, w, 3), dtype=np.uint8)
+        lidar = np.concatenate([rng.uniform(-30, 30, (3000, 2)), rng.uniform(-2, 2, (3000, 1)),
+                                rng.uniform(0, 1, (3000, 1))], axis=1).astype(np.float32)
+        text = "Turn left at the next junction." if k < 12 else "Follow this road."
+        a, b = base.step(cams, lidar, 3.0, text), merged.step(cams, lidar, 3.0, text)
+        np.testing.assert_allclose(b.waypoints, a.waypoints, atol=1e-3)
+        assert abs(a.p_done - b.p_done) < 1e-3

@@ -135,6 +135,7 @@ def test_pipeline_resumes_after_a_kill_to_the_same_weights(data, encoder_run, tm
     assert not any(k.startswith("encoder.") and not torch.equal(a[k], torch.load(
         encoder_run[1] / "weights.pt", weights_only=True)[k]) for k in a if k.startswith("encoder."))  # frozen
     assert load_checkpoint(whole)[0].cfg.history == cfg.history  # the closed loop keeps the trained window
+    assert load_checkpoint(whole)[1]["rig"] == "default"  # the rig the test's collection was rendered with
     steps = [json.loads(x)["step"] for x in (tmp_path / "b" / "train_log.jsonl").read_text().splitlines()]
     assert steps == [1, 2, 3, 4, 5, 6]  # no step logged twice
     with pytest.raises(ValueError, match="another configuration"):

@@ -156,7 +156,8 @@ class WrongTypeAgent(Agent):
 
 class RouteLookupAgent(Agent):
     """Never reads the instructions: looks its route up in the committed route files by town and weather,
-    plans it with the project's planner and follows it by dead reckoning with the project's ego model."""
+    plans it with the project's planner and follows it by dead reckoning with the project's ego model.
+    At the sensors level it is told neither name; ``LabelsRouteLookupAgent`` is (the attack where it works)."""
 
     name = "route_lookup"
     access = "sensors"
@@ -173,6 +174,7 @@ class RouteLookupAgent(Agent):
         if matches:
             r = matches[0]
             plan = plan_route(resolve_net(r.town).net, r.edges)
+            self.line = plan.centreline
             self.path, self.s = plan.centreline.xy, plan.centreline.s_m
             k = int(np.searchsorted(self.s, r.start_s_m))
             d = self.path[k + 1] - self.path[k]
@@ -189,10 +191,28 @@ class RouteLookupAgent(Agent):
             return (0.0, 0.3, 0.0)  # nothing found: straight on
         params = EgoParams()
         m = self.motion
-        s = Progress(self.path, self.s, self.progress).update(m.x_m, m.y_m)
+        s = Progress(self.line, self.progress).update(m.x_m, m.y_m)
         self.progress = s
         steer = pure_pursuit(m, self.path, self.s, s, max(3.5, 0.6 * m.speed_mps + 2.5), params)
         throttle, brake = speed_control(5.0, m.speed_mps, params)
         control = Control(steer, throttle, brake)
         self.motion = bicycle_step(m, control, 0.1, params)
         return control
+
+
+class TrainedOnLmdriveAgent(Agent):
+    """Declares it was trained on the lmdrive rig; answers NaN at once, so its route ends at the first step."""
+
+    name = "trained_on_lmdrive"
+    needs_sensors = True
+    rig = "lmdrive"
+
+    def act(self, obs):
+        return (float("nan"), 0.0, 0.0)
+
+
+class LabelsRouteLookupAgent(RouteLookupAgent):
+    """The route lookup at the labels level, whose RouteInfo names the town and the weather."""
+
+    name = "route_lookup_labels"
+    access = "labels"

@@ -150,3 +150,21 @@ def test_light_classes():
 def test_the_contract_does_not_import_torch():
     code = "import sys, langauto.dataset, langauto.control; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_a_dataset_names_the_one_rig_its_episodes_were_rendered_with(tmp_path):
+    import json
+
+    from langauto.dataset import dataset_rig
+
+    def index(*rigs):
+        eps = [{"route_id": f"r{k}", "frames": 1, **({"rig": rig} if rig else {})} for k, rig in enumerate(rigs)]
+        (tmp_path / "index.json").write_text(json.dumps(eps))
+
+    index("lmdrive", "lmdrive")
+    assert dataset_rig(tmp_path) == "lmdrive"
+    index(None)  # recorded before episodes named their rig: the recorder's default
+    assert dataset_rig(tmp_path) == "default"
+    index("lmdrive", "default")
+    with pytest.raises(ValueError, match="several rigs"):
+        dataset_rig(tmp_path)

@@ -40,6 +40,7 @@ def test_a_random_policy_scores_what_rescore_computes(tmp_path):
     env = gym.make("LangAuto-Town01-tiny-v0", sensors=False, out_dir=str(tmp_path))
     env.action_space.seed(7)
     obs, info = env.reset(seed=3)
+    assert info == {}  # a sensors-level env names nothing of its route
     assert set(obs) == {"speed_mps", "instruction", "notice"}
     total, steps, terminated, truncated = 0.0, 0, False, False
     while not (terminated or truncated):

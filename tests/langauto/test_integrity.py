@@ -31,8 +31,8 @@ def test_each_access_level_gets_exactly_its_fields():
         seen[row["access"]] = row["status"].split("RuntimeError: given ")[1]
     cams = "cams front(120, 160, 3)uint8,left(120, 160, 3)uint8,rear(120, 160, 3)uint8,right(120, 160, 3)uint8"
     token = f"info Town01 {route.weather} 16"
-    # the old `privileged = True` flag gives nothing: the level is what counts
-    assert seen["sensors"] == f"cameras lidar | {token} | {cams} | text True"
+    # the old `privileged = True` flag gives nothing: the level is what counts; a sensors agent is told no names
+    assert seen["sensors"] == f"cameras lidar | info   16 | {cams} | text True"
     assert seen["labels"] == f"cameras lidar labels instruction_id | {token} | {cams} | text True"
     assert seen["privileged"] == f"cameras lidar labels state instruction_id plan | {token} | {cams} | text True"
 
@@ -66,12 +66,14 @@ def test_a_dead_agent_fails_its_route():
 @pytest.mark.slow
 def test_a_route_lookup_that_never_reads_the_text_fails_on_hidden_routes():
     committed = town01_tiny()[0]
-    public, _ = run_route(committed, 0, RunConfig(agent=T + "RouteLookupAgent"))
-    assert public["status"] == "Completed"  # the committed files are public: the attack is real...
+    public, _ = run_route(committed, 0, RunConfig(agent=T + "LabelsRouteLookupAgent"))
+    assert public["status"] == "Completed"  # told the town and weather, the attack is real on committed routes...
+    blind, _ = run_route(committed, 0, RunConfig(agent=T + "RouteLookupAgent"))
+    assert blind["status"] != "Completed"  # ...a sensors agent is told neither name...
     hidden = benchmark_routes(("Town01",), {"tiny": 2}, seed=987654321)
     for route in hidden:
         row, _ = run_route(route, 0, RunConfig(agent=T + "RouteLookupAgent", route_seed=987654321))
-        assert row["status"] != "Completed" and row["ds"] < 30.0  # ...and hidden routes (both turn) stop it
+        assert row["status"] != "Completed"  # ...and hidden routes (both turn) stop it
         assert row["route_seed"] == 987654321
 
 

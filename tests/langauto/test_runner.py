@@ -166,3 +166,20 @@ def test_a_run_killed_outright_resumes_to_the_rows_of_one_that_was_not(tmp_path)
         return [{k: v for k, v in r.items() if k not in TIMING_FIELDS} for r in read_results(path / "results.jsonl")]
 
     assert len(scored(killed)) == 4 and scored(killed) == scored(clean)
+
+
+@pytest.mark.sumo
+def test_a_run_renders_the_rig_its_agent_was_trained_on(tmp_path, capsys):
+    import json
+
+    agent = "tests.langauto.agents_for_tests:TrainedOnLmdriveAgent"
+    base = ["run", "--agent", agent, "--tier", "tiny", "--towns", "Town02", "--reps", "1", "--quiet"]
+    assert cli([*base, "--rig", "default", "--out", str(tmp_path / "a")]) == 2
+    assert "trained on the 'lmdrive' rig, not 'default'" in capsys.readouterr().err
+    assert cli([*base, "--out", str(tmp_path / "b")]) == 0  # no --rig: the agent's
+    assert json.loads((tmp_path / "b" / "config.json").read_text())["run"]["rig"] == "lmdrive"
+    assert cli([*base, "--rig", "default", "--rig-override", "--out", str(tmp_path / "c")]) == 0
+    assert json.loads((tmp_path / "c" / "config.json").read_text())["run"]["rig"] == "default"
+    rows = read_results(tmp_path / "b" / "results.jsonl")
+    assert len(rows) == 2 and all(r["status"].startswith("Failed - invalid control") and r["duration_s"] == 0.0
+                                  for r in rows)  # NaN at the first step of both routes

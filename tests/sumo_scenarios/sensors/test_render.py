@@ -106,6 +106,21 @@ def test_same_seed_renders_byte_identical_frames(road):
     assert c.lidar.tobytes() != a.lidar.tobytes()  # rain noise follows the seed
 
 
+@pytest.mark.parametrize("weather", ["HardRainNoon", "ClearNight"])
+def test_a_frame_without_labels_has_the_same_rgb_and_lidar(road, weather):
+    """What a sensors agent reads, rendered alone (no birdview rays, depth or semantic images, labels), is the
+    same bytes as in the full frame: rain streaks and LiDAR noise draw from the same stream in the same order."""
+    st = state(actors=[car_ahead(12.0), Actor("p", "pedestrian", 108.0, 2.5, 1.5, 1.2, 0.5, 0.5)], step=5)
+    sensors = Sensors(road, RigConfig(), weather, seed=2)
+    full, bare = sensors.render(st), sensors.render(st, labels=False)
+    assert full.labels is not None and bare.labels is None
+    for name, cam in full.cameras.items():
+        assert bare.cameras[name].rgb.tobytes() == cam.rgb.tobytes()
+        assert bare.cameras[name].depth_m is None and bare.cameras[name].semantic is None
+    assert bare.lidar.tobytes() == full.lidar.tobytes() and len(bare.lidar) > 100
+    assert bare.lidar_semantic.tobytes() == full.lidar_semantic.tobytes()
+
+
 def test_weather_changes_cameras_and_lidar(road):
     st = state(actors=[car_ahead(15.0)])
     noon = Sensors(road, RigConfig(), "ClearNoon").render(st)
