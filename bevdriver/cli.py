@@ -57,7 +57,7 @@ def _main(argv: list[str]) -> int:
     ev.add_argument("--data", required=True, help="a dataset folder (the validation split)")
     ev.add_argument("--history", type=positive_int(40), default=16, help="frames per window (1-40)")
     ev.add_argument("--max-windows", type=positive_int(10**9), help="evaluate only this many windows")
-    ev.add_argument("--waypoint-target", choices=("driven", "route"), default="driven",
+    ev.add_argument("--waypoint-target", choices=("driven", "route", "plan"), default="driven",
                     help="errors against the driven positions (LMDrive's) or the centreline ones (recorder format 3)")
     ev.add_argument("--out", type=out_file(".json"), help="also write the figures as JSON here")
     a = p.parse_args(argv)

@@ -56,6 +56,7 @@ class TrainConfig:
     llm_train: str = "lora"  # lora: the LoRA adapters only (the paper's) | full: every LLM weight (a small LLM)
     waypoint_target: str = "driven"  # stages 2-3: driven (the expert's future positions, LMDrive's) | route: moved
     #   onto the route's centreline (recorder format 3), pointing back to the lane's centre from wherever the car is
+    #   | plan: the expert's own plan at each frame (format 4), which stops where the expert stops
     waypoint_prior: str = "none"  # stages 2-3: none | speed: the GRU head learns the change from driving on at the current speed
     max_speed_mps: float = 0.0  # stages 2-3: the checkpoint's controller caps its desired speed here (0: --init's cap, if any)
     brake_weight: float = 0.0  # stages 2-3: > 0 adds the brake flag (not the paper's): CE on the expert's brake x this

@@ -23,7 +23,11 @@ projected on the route's centreline, arc length m), ``route_offset_m`` (its sign
 it, m, left positive), ``route_heading_rad`` (its heading less the centreline's, left positive) and
 ``route_waypoints``: each of the 50 future positions moved onto the
 centreline at its own arc length (same frame and layout as ``future_waypoints``: where the expert
-plans to be, without the disturbances' and the controller's lateral error). The expert drives
+went, without the disturbances' and the controller's lateral error), and ``plan_waypoints``: the 50
+positions the expert's own plan gives at that frame (``langauto.agents.expert.plan_positions``: along
+its centreline at its target speed, never past the point it means to stop short of, so they collapse
+onto the car where it stops for a light, a stop line, a walker or a leader; same frame and layout);
+``target_speed`` is the speed the expert asked for at that frame. The expert drives
 with small steering disturbances (``disturbed`` on the frames they are applied to: the data shows
 recoveries); the recorded controls are the expert's own. An interrupted collection resumes:
 finished episodes are kept, a half-written one is redone.
@@ -54,8 +58,9 @@ from sumo_scenarios.ego import Control
 from sumo_scenarios.sensors.labels import to_ego
 from sumo_scenarios.weather import weather_id
 
-FORMAT = 3  # episode.json's "format": 2 adds future_known and light_state to measurements.json, 3 route_s_m,
-#   route_offset_m, route_heading_rad, route_waypoints and disturbed
+FORMAT = 4  # episode.json's "format": 2 adds future_known and light_state to measurements.json, 3 route_s_m,
+#   route_offset_m, route_heading_rad, route_waypoints and disturbed, 4 plan_waypoints and the expert's own
+#   target_speed (before: its cruise speed)
 FUTURE = D.FUTURE_STEPS  # future positions per frame (5 s at 10 Hz)
 
 
@@ -161,8 +166,13 @@ class DisturbedExpert:
         self.last_waypoints = None
 
     @property
-    def cruise_mps(self) -> float:
-        return self.expert.agent.cruise_mps
+    def plan(self):
+        """The expert's ExpertPlan of the last step."""
+        return self.expert.agent.last_plan
+
+    def planned_positions(self):
+        """(50, 2) world xy of the expert's plan at the last step (``ExpertAgent.planned_positions``)."""
+        return self.expert.agent.planned_positions()
 
     def reset(self, info) -> None:
         self.expert.reset(info)
@@ -211,9 +221,12 @@ class FrameWriter:
     def __call__(self, t: Tick) -> None:
         self.shown.append(t.shown)
         progress = float(self.wp_s[min(self.passed, len(self.wp_s) - 1)])  # where the step started
+        plan = self.driver.plan
         meas = _measurements(t.state, Control(*t.sent), Control(*self.driver.intended), self.route, progress,
-                             t.frame, self.driver.cruise_mps)
+                             t.frame, plan.target_mps)
         meas["disturbed"] = self.driver.disturbed
+        meas["plan_waypoints"] = [_to_ego_xy(meas["theta"], x - meas["x"], y - meas["y"])
+                                  for x, y in self.driver.planned_positions()]
         self.route_s = on_route(meas, self.path.xy, self.path.s_m, self.route_s)
         self.pending.append((t.step, t.frame, meas, _actors(t.state)))
         self.passed = t.passed

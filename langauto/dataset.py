@@ -329,7 +329,8 @@ def waypoint_targets(future_positions) -> np.ndarray:
     return fut[[k - 1 for k in WAYPOINT_STEPS]]
 
 
-WAYPOINT_TARGETS = ("driven", "route")  # the positions the expert drove | moved onto the route's centreline
+WAYPOINT_TARGETS = ("driven", "route", "plan")  # the positions the expert drove | moved onto the route's
+# centreline | of the expert's own plan at the frame (they stop where it stops)
 
 
 def checked_target(target: str) -> str:
@@ -344,12 +345,17 @@ def frame_waypoints(meas: dict, target: str = "driven") -> tuple[np.ndarray, np.
 
     ``target`` driven: the expert's future positions (``future_waypoints``, LMDrive's target);
     route: the same positions moved onto the route's centreline (``route_waypoints``, recorder
-    format 3), which point back to the lane's centre from wherever the frame's car is.
+    format 3), which point back to the lane's centre from wherever the frame's car is; plan: the
+    expert's own plan at the frame (``plan_waypoints``, format 4), which stop where it stops (all five
+    are targets: the plan is known at the frame, not driven later).
     """
-    key = "future_waypoints" if checked_target(target) == "driven" else "route_waypoints"
+    key = {"driven": "future_waypoints", "route": "route_waypoints", "plan": "plan_waypoints"}[checked_target(target)]
     if key not in meas:
-        raise ValueError(f"field {key!r} missing (recorded before format 3: collect again, or train on the "
-                         "driven waypoints)" if target == "route" else f"field {key!r} missing")
+        since = {"route": 3, "plan": 4}.get(target)
+        raise ValueError(f"field {key!r} missing (recorded before format {since}: collect again, or train on the "
+                         "driven waypoints)" if since else f"field {key!r} missing")
+    if target == "plan":  # the plan is known at the frame itself: every waypoint is a target
+        return waypoint_targets(meas[key]), np.ones(len(WAYPOINT_STEPS), dtype=bool)
     return waypoint_targets(meas[key]), waypoint_valid(meas)
 
 

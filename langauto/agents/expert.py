@@ -77,6 +77,40 @@ LEVEL_M = 3.0  # actors whose road is this much above or below ours are on anoth
 LEAD_GAIN = 0.7
 
 
+@dataclass(frozen=True)
+class ExpertPlan:
+    """What the expert meant to do at a step: its target speed and why (route metres along its centreline)."""
+
+    s_m: float  # where it was along the centreline
+    speed_mps: float  # its speed then
+    target_mps: float  # the speed it asked its controller for
+    free_mps: float  # the limit before any stop: cruise, turns, bends, walkers near the corridor
+    stop_ahead_m: float  # the nearest point it planned to stop short of (a light, a stop line, a leader, ...); inf
+
+
+PLAN_ACCEL_MPS2 = 1.5  # how fast a plan speeds up (about the speed loop's pull at cruise)
+PLAN_BRAKE_MPS2 = 4.0  # how fast a plan slows down where its limit drops
+
+
+def plan_positions(plan: ExpertPlan, centreline: Centreline, decel_mps2: float, steps: int = 50,
+                   dt_s: float = 0.1, free_at=None) -> np.ndarray:
+    """(steps, 2) world xy: where the expert's plan puts the car 0.1 s ... ``steps`` x 0.1 s later, along
+    its centreline. The speed moves toward the plan's limit (at most PLAN_ACCEL_MPS2 up, PLAN_BRAKE_MPS2
+    down), the limit being the free speed where the car then is (``free_at(s_m)``; the plan's own
+    ``free_mps`` everywhere without it), capped to stop short of ``stop_ahead_m`` at ``decel_mps2``:
+    where the expert stops (a red light, a stop line, a walker, a leader) the positions collapse onto the
+    car; they never pass the stop point."""
+    stop_s = plan.s_m + plan.stop_ahead_m
+    v, s, out = plan.speed_mps, plan.s_m, []
+    for _ in range(steps):
+        free = plan.free_mps if free_at is None else free_at(s)
+        cap = min(free, math.sqrt(2.0 * decel_mps2 * max(stop_s - s, 0.0)))
+        v = min(v + PLAN_ACCEL_MPS2 * dt_s, cap) if cap >= v else max(v - PLAN_BRAKE_MPS2 * dt_s, cap)
+        s = min(s + v * dt_s, stop_s)
+        out.append(centreline.pose_at(s)[:2])
+    return np.asarray(out)
+
+
 @dataclass
 class Progress:
     """How far along a centreline the ego is (m): the nearest point from 3 m behind to 25 m ahead of the
@@ -128,6 +162,7 @@ class ExpertAgent(Agent):
             st = dataclasses.replace(st, actors=tuple(a for a in st.actors if abs(a.z_m - e.z_m) <= LEVEL_M))
         s = self.progress.update(e.x_m, e.y_m)
         path_s = self.info.centreline.s_m
+        self._stop_ahead_m = math.inf  # _stop_for keeps the nearest stop of this step
         target = self.cruise_mps
         if any(a - 12.0 <= s <= b + 2.0 for a, b in self.info.junction_spans_m):
             target = min(target, self.turn_mps)
@@ -156,8 +191,11 @@ class ExpertAgent(Agent):
         gap = self._gap(st, s, committed=inside or changing)
         if gap is not None:
             target = min(target, self._stop_for(gap - 4.0))
+        free = min(self.cruise_mps, self.turn_mps if any(a - 12.0 <= s <= b + 2.0
+                                                          for a, b in self.info.junction_spans_m) else math.inf, bend)
         if self._walker_near(st, s):  # SUMO's walkers do not look: pass them at a speed that can stop short
             target = min(target, WALKER_PASS_MPS)
+            free = min(free, WALKER_PASS_MPS)
         for a, b in self.info.junction_spans_m:  # do not block the box: enter only when it can be crossed
             front = s + self.params.length_m / 2
             if not (0.0 < a - front < 10.0):
@@ -182,7 +220,26 @@ class ExpertAgent(Agent):
                     self.waited_s[a] = waited + 0.1
             break
         throttle, brake = speed_control(target, e.speed_mps, self.params)
+        self.last_plan = ExpertPlan(s, e.speed_mps, target, free, self._stop_ahead_m)
         return Control(steer, throttle, brake)
+
+    def planned_positions(self, steps: int = 50, dt_s: float = 0.1) -> np.ndarray:
+        """(steps, 2) world xy of its last step's plan (``plan_positions``), with its own free speed along the
+        path: cruise, the turn speed from 12 m before a junction to 2 m past it, the bend limits; a walker's
+        limit of that step holds for its 12 m corridor."""
+        plan = self.last_plan
+        walker = plan.free_mps < self._free_at(plan.s_m)
+
+        def free_at(s: float) -> float:
+            own = self._free_at(s)
+            return min(own, WALKER_PASS_MPS) if walker and s <= plan.s_m + 12.0 else own
+
+        return plan_positions(plan, self.info.centreline, self.decel_mps2, steps, dt_s, free_at)
+
+    def _free_at(self, s: float) -> float:
+        """Its speed limit at ``s`` before any stop: cruise, turns, bends (as ``act`` computes them)."""
+        turn = self.turn_mps if any(a - 12.0 <= s <= b + 2.0 for a, b in self.info.junction_spans_m) else math.inf
+        return min(self.cruise_mps, turn, self._curve_limit(s))
 
     def _change_clear(self, st, a: float, b: float, horizon_s: float) -> bool:
         """No vehicle is, or within ``horizon_s`` will be (straight-line prediction), on the target lane's
@@ -200,7 +257,9 @@ class ExpertAgent(Agent):
         return True
 
     def _stop_for(self, distance_m: float) -> float:
-        """The speed from which we can still stop within ``distance_m`` at the comfortable deceleration."""
+        """The speed from which we can still stop within ``distance_m`` at the comfortable deceleration (the
+        nearest such stop of a step is its plan's ``stop_ahead_m``)."""
+        self._stop_ahead_m = min(self._stop_ahead_m, max(distance_m, 0.0))
         return math.sqrt(2.0 * self.decel_mps2 * max(distance_m, 0.0))
 
     def _curve_limit(self, s: float) -> float:

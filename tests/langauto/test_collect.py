@@ -35,11 +35,13 @@ def test_frames_have_every_file_and_the_measurements(dataset):
     for key in ("x", "y", "theta", "speed", "target_speed", "command", "steer", "throttle", "brake", "weather_id",
                 "is_junction", "is_vehicle_present", "is_pedestrian_present", "is_red_light_present",
                 "should_brake", "future_waypoints", "future_known", "light_state", "route_s_m", "route_offset_m",
-                "route_heading_rad", "route_waypoints", "disturbed"):
+                "route_heading_rad", "route_waypoints", "disturbed", "plan_waypoints"):
         assert key in meas
     assert len(meas["future_waypoints"]) == 50 and meas["future_known"] == 50
-    assert len(meas["route_waypoints"]) == 50
-    assert json.loads((root / routes[0].id / "episode.json").read_text())["format"] == 3
+    assert len(meas["route_waypoints"]) == 50 and len(meas["plan_waypoints"]) == 50
+    assert 0.0 <= meas["target_speed"] <= 6.5  # the expert's own target, at most its cruise speed
+    episode = json.loads((root / routes[0].id / "episode.json").read_text())
+    assert episode["format"] == 4 and episode["rig"] == "default"
     assert np.load(frame / "lidar.npy").dtype == np.float16
     assert not list((root / routes[0].id / "frames").glob("*.tmp"))
 
@@ -194,3 +196,20 @@ def test_a_collection_of_another_recorder_format_is_not_resumed(dataset, tmp_pat
     ep.write_text(json.dumps({**json.loads(ep.read_text()), "format": 1}))
     with pytest.raises(ValueError, match="another recorder format"):
         collect(routes, copy, CollectConfig(max_frames=160), workers=1, progress=False)
+
+
+@pytest.mark.slow
+def test_plan_waypoints_reach_about_as_far_as_the_expert_then_drove(dataset):
+    """On frames where the expert drove on undisturbed, its plan's position 2.5 s ahead (the last waypoint the
+    model learns) and where it really was 2.5 s later agree to about a metre: the plan is its intention,
+    and it carried it out (the plan knows the path's limits, not the yields and leaders still to come)."""
+    root, routes = dataset
+    gaps = []
+    for ep in sorted(p for p in root.iterdir() if p.is_dir()):
+        for frame in sorted((ep / "frames").iterdir())[:-60]:
+            meas = json.loads((frame / "measurements.json").read_text())
+            if meas["disturbed"] or meas["speed"] < 2.0:
+                continue
+            plan, went = np.array(meas["plan_waypoints"][24]), np.array(meas["future_waypoints"][24])
+            gaps.append(float(np.hypot(*(plan - went))))
+    assert len(gaps) > 100 and np.median(gaps) < 1.0

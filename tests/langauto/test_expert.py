@@ -219,3 +219,42 @@ def test_it_steers_a_smoothed_path_through_a_junctions_kinked_centreline(monkeyp
     monkeypatch.setattr(ex, "SMOOTH_HALF_WINDOW_TIGHT", 0)
     raw = _outside_overshoot_m(_kinked_corner())
     assert smoothed < 0.35 < raw, (smoothed, raw)
+
+
+def test_a_free_plan_speeds_up_to_its_limit_along_the_centreline():
+    from langauto.agents.expert import ExpertPlan, plan_positions
+
+    pos = plan_positions(ExpertPlan(10.0, 5.0, 6.5, 6.5, math.inf), PLAN.centreline, 2.5)
+    assert pos.shape == (50, 2) and np.allclose(pos[:, 1], 0.0)
+    # 1 s from 5 to 6.5 m/s at 1.5 m/s^2: 0.1 x (5.15 + 5.30 + ... + 6.50) = 5.825 m; then 4 s at 6.5: 26 m
+    assert pos[9, 0] == pytest.approx(10.0 + 5.825) and pos[-1, 0] == pytest.approx(10.0 + 5.825 + 26.0)
+
+
+def test_the_plan_stops_where_the_expert_stops():
+    from langauto.agents.expert import ExpertPlan, plan_positions
+
+    short = plan_positions(ExpertPlan(10.0, 5.0, 5.0, 6.5, 6.0), PLAN.centreline, 2.5)  # to stop 6 m ahead
+    assert np.all(np.diff(short[:, 0]) >= 0.0) and short[:, 0].max() <= 16.0 + 1e-9
+    assert short[-1, 0] == pytest.approx(16.0, abs=0.05)  # it gets there, and stays
+
+
+@pytest.mark.parametrize("why", ["red light", "standing leader"])
+def test_standing_for_a_red_light_or_a_leader_its_plan_collapses_onto_the_car(why):
+    from sumo_scenarios.state import TrafficLight
+
+    from langauto.agents.expert import plan_positions
+
+    agent = fresh(20.0)
+    ego = ego_at(20.0, 0.0)
+    if why == "red light":  # its front 1.2 m short of the stop line
+        st = WorldState(0, 0.0, ego, (), (TrafficLight("j1", "red", 1.2),), (), (), (), ())
+    else:  # a car standing 6 m ahead, bumper to bumper 1.3 m
+        st = WorldState(0, 0.0, ego, (car(26.0, 0.0, 0.0, 0.0),), (), (), (), (), ())
+    c = agent.act(Observation(0, 0.0, 0.0, "", state=st))
+    plan = agent.last_plan
+    assert c.brake > 0.3 and plan.target_mps == 0.0 and plan.stop_ahead_m == 0.0
+    pos = plan_positions(plan, PLAN.centreline, agent.decel_mps2)
+    assert np.abs(pos[:, 0] - 20.0).max() < 1e-9  # every position is where the car stands
+    moving = fresh(20.0)
+    moving.act(Observation(0, 0.0, 6.0, "", state=WorldState(0, 0.0, ego_at(20.0, 6.0), (), (), (), (), (), ())))
+    assert plan_positions(moving.last_plan, PLAN.centreline, 2.5)[-1, 0] > 45.0  # on a free road it drives on
