@@ -410,9 +410,15 @@ def _collect(args) -> int:
                                  not args.no_holdout)
     if not routes:
         raise UsageError("langauto collect: no routes selected (Town05 is held out of training: --no-holdout)")
+    if args.student_option and not args.student:
+        raise UsageError("langauto collect: argument --student-option: only with --student")
+    if args.student:
+        check_agent_importable(args.student)
     cfg = CollectConfig(rig=args.rig, max_frames=args.max_frames, disturb_every_s=args.disturb_every_s,
                         disturb_s=args.disturb_s, disturb_steer=args.disturb_steer,
-                        disturb_min_fraction=args.disturb_min_fraction)
+                        disturb_min_fraction=args.disturb_min_fraction, student=args.student or "",
+                        student_options=dict(args.student_option or []), beta=args.beta,
+                        takeover_m=args.takeover_m)
     episodes = collect(routes, Path(args.out), cfg, workers=args.workers, split=args.split,
                        progress=not args.quiet)
     frames = sum(e["frames"] for e in episodes)
@@ -540,6 +546,14 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--disturb-steer", type=nonneg_float(1.0), default=0.12, help="... of this size (0: none)")
     co.add_argument("--disturb-min-fraction", type=positive_float(1.0), default=1.0,
                     help="< 1: each disturbance's size drawn from this fraction of --disturb-steer up to it")
+    co.add_argument("--student", type=agent_name,
+                    help="on-policy distillation: this agent drives, the expert labels every frame and takes over")
+    co.add_argument("--student-option", type=agent_option, action="append", metavar="KEY=VALUE",
+                    help="a keyword argument for the student (repeatable), e.g. checkpoint=DIR")
+    co.add_argument("--beta", type=nonneg_float(1.0), default=0.0,
+                    help="with --student: each step the expert drives with this probability")
+    co.add_argument("--takeover-m", type=positive_float(50.0), default=2.0,
+                    help="with --student: the expert drives while the car is this far off the route, until 0.5 m")
     co.add_argument("--workers", type=positive_int(MAX_WORKERS), default=2, help="parallel processes")
     co.add_argument("--quiet", action="store_true")
     co.add_argument("--out", required=True, type=out_dir, help="dataset folder (resumes what is already there)")

@@ -76,6 +76,17 @@ class CollectConfig:
     misleading_clip_frames: tuple[int, int] = (32, 160)
     max_frames: int = 3000  # per episode
     max_stopped_s: float = 60.0  # an episode ends after standing this long (a jam teaches nothing more)
+    # on-policy distillation (DAgger): a student drives, the expert labels every frame and takes over
+    student: str = ""  # an agent (--agent's names) that drives instead of the disturbed expert; "": none
+    student_options: dict = dataclasses.field(default_factory=dict)  # its keyword arguments
+    beta: float = 0.0  # each step the expert drives with this probability (DAgger's mixing)
+    takeover_m: float = 2.0  # the expert drives while the car is this far off the centreline, until 0.5 m
+
+    def __post_init__(self):
+        if not 0.0 <= self.beta <= 1.0 or not self.takeover_m > 0.5:
+            raise ValueError("CollectConfig: beta in [0, 1] and takeover_m > 0.5")
+        if self.student_options and not self.student:
+            raise ValueError("CollectConfig: student_options without a student")
 
     def to_dict(self) -> dict:
         """Plain data (a pool task's arguments); ``from_dict`` gives the same config back."""
@@ -192,6 +203,78 @@ class DisturbedExpert:
         return (steer + self.size, throttle, brake) if on else self.intended
 
 
+class StudentWithExpert:
+    """The distillation collector's driver (DAgger, Ross et al. 2011): the student drives; the privileged
+    expert, beside it on the same state, answers every step (the frame's label: ``intended``, its
+    ``plan``) and drives instead where it takes over:
+
+    - with probability ``beta`` at each step (the mixing of DAgger's rounds);
+    - while the car is more than ``takeover_m`` off the route's centreline, until it is back within 0.5 m;
+    - for 1 s where the expert brakes hard (>= 0.5) and the student does not (a contact to come);
+    - for 2 s where the student has stood 2 s while the expert would drive on (stopped for no reason).
+
+    ``who`` says who drove the last step (every frame records it). The student is told what its access
+    level is told (``RouteInfo.for_level``; its observation is cut to its level's fields).
+    """
+
+    access, needs_sensors, name = "privileged", True, "student+expert"
+
+    def __init__(self, cfg: CollectConfig, seed: int):
+        from langauto.agents.process import InProcessAgent, start_agent
+
+        self.expert, self.cfg = InProcessAgent("expert"), cfg
+        self.student = start_agent(cfg.student, cfg.student_options)
+        self.rng = random.Random(f"{seed}:takeover")
+        self.intended: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.disturbed, self.who, self.last_waypoints = False, "student", None
+        self.off_route, self.expert_steps, self.stood = False, 0, 0
+
+    @property
+    def plan(self):
+        return self.expert.agent.last_plan
+
+    def planned_positions(self):
+        return self.expert.agent.planned_positions()
+
+    def reset(self, info: RouteInfo) -> None:
+        from langauto.agents.expert import Progress
+
+        self.expert.reset(info)
+        self.student.reset(RouteInfo.for_level(self.student.access, info.town, info.weather, info.episode_token,
+                                               info.plan))
+        self.progress = Progress(info.plan.centreline, info.plan.start_s_m)
+        self.line = info.plan.centreline
+
+    def act(self, obs) -> tuple[float, float, float]:
+        from langauto.agents.base import Observation
+
+        self.intended = self.expert.act(obs)
+        level = self.student.access
+        mine = obs if level == "privileged" else Observation(
+            obs.step, obs.time_s, obs.speed_mps, obs.instruction, obs.notice,
+            obs.cameras if self.student.needs_sensors else None, obs.lidar if self.student.needs_sensors else None,
+            obs.labels if level == "labels" else None, obs.instruction_id if level == "labels" else -1)
+        answer = self.student.act(mine)
+        self.last_waypoints = self.student.last_waypoints
+        e = obs.state.ego
+        x, y, _ = self.line.pose_at(self.progress.update(e.x_m, e.y_m))
+        offset_m = math.hypot(e.x_m - x, e.y_m - y)
+        self.off_route = offset_m > self.cfg.takeover_m or (self.off_route and offset_m > 0.5)
+        if self.intended[2] >= 0.5 and answer[2] < 0.5 and e.speed_mps > 1.0:
+            self.expert_steps = max(self.expert_steps, 10)  # it sees a contact coming that the student does not
+        self.stood = self.stood + 1 if e.speed_mps < 0.1 and self.intended[1] > 0.3 else 0
+        if self.stood > 20:
+            self.expert_steps, self.stood = max(self.expert_steps, 20), 0
+        mixed = self.rng.random() < self.cfg.beta
+        expert = self.off_route or self.expert_steps > 0 or mixed
+        self.expert_steps = max(0, self.expert_steps - 1)
+        self.who = "expert" if expert else "student"
+        return self.intended if expert else answer
+
+    def close(self) -> None:
+        self.student.close()
+
+
 def collection_end(max_stopped_s: float):
     """The collector's route-end rule: the route's end reached, standing ``max_stopped_s``, or off the route."""
     from sumo_scenarios.sim import DT_S
@@ -217,14 +300,17 @@ class FrameWriter:
         self.route_s, self.passed = course.route.start_s_m, 0  # the centreline position and progress so far
         self.pending: list[tuple] = []  # frames waiting for their future waypoints
         self.shown: list = []  # what each frame showed (the clips come from it)
+        self.drivers: list[str] = []  # who drove each frame (student | expert)
 
     def __call__(self, t: Tick) -> None:
         self.shown.append(t.shown)
+        self.drivers.append(getattr(self.driver, "who", "expert"))
         progress = float(self.wp_s[min(self.passed, len(self.wp_s) - 1)])  # where the step started
         plan = self.driver.plan
         meas = _measurements(t.state, Control(*t.sent), Control(*self.driver.intended), self.route, progress,
                              t.frame, plan.target_mps)
         meas["disturbed"] = self.driver.disturbed
+        meas["driver"] = getattr(self.driver, "who", "expert")
         meas["plan_waypoints"] = [_to_ego_xy(meas["theta"], x - meas["x"], y - meas["y"])
                                   for x, y in self.driver.planned_positions()]
         self.route_s = on_route(meas, self.path.xy, self.path.s_m, self.route_s)
@@ -255,11 +341,15 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
     with World(sc, route=route.edges, start_s_m=route.start_s_m) as world:
         st = world.start()
         course = start_course(world, route, 0, sc.seed, run_cfg.instructions)
-        driver = DisturbedExpert(cfg, sc.seed)
+        driver = StudentWithExpert(cfg, sc.seed) if cfg.student else DisturbedExpert(cfg, sc.seed)
         writer = FrameWriter(ep_dir, course, world, driver)
         ro = Rollout(world, st, course, sensors=Sensors(world.files, PRESETS[cfg.rig], sc.weather, sc.seed),
                      hooks=[writer], ends=collection_end(cfg.max_stopped_s), max_steps=cfg.max_frames)
-        trace = ro.run(driver, RouteInfo(route.town, route.weather, "", course.framed.plan))
+        try:
+            trace = ro.run(driver, RouteInfo(route.town, route.weather, "", course.framed.plan))
+        finally:
+            if hasattr(driver, "close"):
+                driver.close()
         if course.log.termination not in ("completed", "stopped", "route_deviation", "timeout"):
             raise RuntimeError(f"{route.id}: {course.log.termination}: {course.log.crash}\n{trace}")
     n_frames = len(course.log.steps)
@@ -268,7 +358,9 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
     (ep_dir / "clips.json").write_text(json.dumps(clips, indent=1))
     summary = {"route_id": route.id, "town": route.town, "weather": route.weather, "split": split,
                "frames": n_frames, "clips": len(clips["clips"]), "seconds": round(time.perf_counter() - t0, 2),
-               "completed": completed, "format": FORMAT, "disturbances": disturbances(cfg), "rig": cfg.rig}
+               "completed": completed, "format": FORMAT, "disturbances": disturbances(cfg), "rig": cfg.rig,
+               "distillation": distillation(cfg),
+               "student_frames": sum(1 for sh in writer.drivers if sh == "student")}
     done.write_text(json.dumps(summary, indent=1))
     return summary
 
@@ -395,6 +487,14 @@ def _clips(instructor: Instructor, shown_log: list, cfg: CollectConfig, route_do
     return {"clips": clips, "notices": notices, "frames": n}
 
 
+def distillation(cfg: CollectConfig) -> dict:
+    """The distillation settings an episode was collected with (in its episode.json; no student: {})."""
+    if not cfg.student:
+        return {}
+    return {"student": cfg.student, "student_options": cfg.student_options, "beta": cfg.beta,
+            "takeover_m": cfg.takeover_m}
+
+
 def disturbances(cfg: CollectConfig) -> dict:
     """The disturbance settings an episode was collected with (in its episode.json)."""
     return {k: getattr(cfg, k) for k in ("disturb_every_s", "disturb_s", "disturb_steer", "disturb_min_fraction")}
@@ -435,6 +535,9 @@ def collect(routes: list[Route], out_dir: Path, cfg: CollectConfig = CollectConf
         if ep.get("format") != FORMAT:
             raise ValueError(f"{out_dir} holds episodes of another recorder format ({done}: "
                              f"{ep.get('format')!r}, this one writes {FORMAT}): use a new --out folder")
+        if ep.get("distillation", {}) != distillation(cfg):
+            raise ValueError(f"{out_dir} holds episodes collected with another student or mixing ({done}: "
+                             f"{ep.get('distillation', {})}, asked for {distillation(cfg)}): use a new --out folder")
         if D.episode_rig(ep) != cfg.rig:
             raise ValueError(f"{out_dir} holds episodes rendered with another rig ({done}: {D.episode_rig(ep)!r}, "
                              f"asked for {cfg.rig!r}): use a new --out folder")

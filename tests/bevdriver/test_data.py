@@ -132,3 +132,29 @@ def test_frame_dataset_gives_the_encoder_labels(episode):
     assert [ds[k]["light_state"].item() for k in range(4)] == [3, 0, 3, 2]  # none, red, off -> none, green
     batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4)))
     assert batch["semantic"].shape == (4, H, W) and batch["frame"].tolist() == [0, 1, 2, 3]
+
+
+def test_the_agent_on_live_frames_answers_what_the_model_answers_on_the_recorded_clip(episode):
+    """The committed checkpoint, driven through its agent on the live frames (as in a closed-loop run) and
+    stepped on the same frames read back from disk by the training dataset: the same waypoints, step for step
+    (to float rounding: the two paths hand the network the same pixels in another memory layout)."""
+    from bevdriver.agent import BEVDriverAgent
+    from langauto.agents.base import Observation, RouteInfo
+
+    root, frames = episode
+    agent = BEVDriverAgent()
+    agent.reset(RouteInfo("", "", "t"))
+    live = []
+    for k in range(25):  # the first clip: "turn left"
+        fr = frames[k]
+        agent.act(Observation(k, k / 10, V, "turn left", cameras={c: fr.cameras[c].rgb for c in D.CAMERAS},
+                              lidar=fr.lidar))
+        live.append(agent.last_waypoints.copy())
+    item = ClipDataset(root, history=40, lidar_points=agent.lidar_points)[0]
+    model = agent.model
+    model.new_episode()
+    for k in range(25):
+        out = model.step(item["rgb"][k].permute(0, 2, 3, 1), item["lidar"][k], float(item["speed"][k]),
+                         item["instruction"])
+        np.testing.assert_allclose(out.waypoints, live[k], atol=1e-5, err_msg=str(k))  # to float rounding
+    assert item["instruction"] == "turn left" and np.abs(np.diff(np.stack(live), axis=0)).max() > 0.0  # it answers frames

@@ -334,3 +334,38 @@ def test_a_torn_last_log_line_is_dropped_and_a_broken_one_named():
         _log_step('{"step": 8, "lo', 4, last=False)
     with pytest.raises(ValueError, match="line 2: expected"):
         _log_step('{"loss": 1.0}', 2, last=False)
+
+
+@pytest.mark.slow
+def test_training_killed_between_two_saves_resumes_to_the_weights_of_a_run_never_killed(data, encoder_run, tmp_path):
+    """SIGKILL to `bevdriver train` once its log shows a step past its first save (every 2 steps); the same
+    command again resumes from the last save and ends with the weights of the run that was never killed."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    def command(out):
+        return [sys.executable, "-m", "bevdriver.cli", "train", "--data", str(data), "--init", str(encoder_run[1]),
+                "--out", str(out), "--steps", "9", "--save-every", "2", "--batch-size", "2", "--history", "8",
+                "--clip-stride", "8", "--lidar-points", "1024", "--warmup-steps", "2", "--log-every", "1",
+                "--threads", "1", "--workers", "0", "--quiet"]
+
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(command(killed), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    log, deadline = killed / "train_log.jsonl", time.monotonic() + 600
+    while time.monotonic() < deadline and not (log.exists() and log.read_text().count("\n") >= 3):
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = log.read_text().count("\n")
+    assert 3 <= done < 9 and not (killed / "checkpoint" / "weights.pt").exists()  # killed part-way
+    for out in (killed, tmp_path / "whole"):
+        assert subprocess.run(command(out), capture_output=True, timeout=900).returncode == 0
+    a = torch.load(killed / "checkpoint" / "weights.pt", weights_only=True)
+    b = torch.load(tmp_path / "whole" / "checkpoint" / "weights.pt", weights_only=True)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    steps = [json.loads(x)["step"] for x in log.read_text().splitlines()]
+    assert steps == list(range(1, 10))  # the steps after the last save were logged again once, not twice

@@ -216,3 +216,12 @@ class LabelsRouteLookupAgent(RouteLookupAgent):
 
     name = "route_lookup_labels"
     access = "labels"
+
+
+class DriftingAgent(Agent):
+    """A student that never looks: a steady right turn at a gentle throttle (it leaves its lane)."""
+
+    name = "drifting"
+
+    def act(self, obs):
+        return (0.3, 0.35, 0.0)

@@ -213,3 +213,26 @@ def test_plan_waypoints_reach_about_as_far_as_the_expert_then_drove(dataset):
             plan, went = np.array(meas["plan_waypoints"][24]), np.array(meas["future_waypoints"][24])
             gaps.append(float(np.hypot(*(plan - went))))
     assert len(gaps) > 100 and np.median(gaps) < 1.0
+
+
+@pytest.mark.slow
+def test_a_student_drives_the_expert_labels_every_frame_and_takes_over_off_the_route(tmp_path):
+    from langauto.collect import CollectConfig, collect
+    from langauto.routes import default_route_file, load_routes
+
+    route = next(r for r in load_routes(default_route_file("tiny")) if r.town == "Town02")
+    cfg = CollectConfig(max_frames=250, student="tests.langauto.agents_for_tests:DriftingAgent")
+    (ep,) = collect([route], tmp_path, cfg, workers=1, progress=False)
+    frames = sorted((tmp_path / route.id / "frames").iterdir())
+    meas = [json.loads((f / "measurements.json").read_text()) for f in frames]
+    drivers = [m["driver"] for m in meas]
+    assert drivers[0] == "student" and "expert" in drivers  # the drift is caught: the expert takes over
+    assert ep["student_frames"] == drivers.count("student") and ep["distillation"]["beta"] == 0.0
+    student = [m for m in meas if m["driver"] == "student"]
+    # the student's own answer is what was applied; the label is the expert's, which never asks for its drift
+    assert all(m["applied_steer"] == 0.3 for m in student) and all(m["steer"] != 0.3 for m in student)
+    rescued = [m for m in meas if m["driver"] == "expert"]
+    assert all(m["applied_steer"] == m["steer"] for m in rescued)
+    assert max(abs(m["route_offset_m"]) for m in meas) < 8.0  # never far off: the expert brings it back
+    with pytest.raises(ValueError, match="another student"):
+        collect([route], tmp_path, CollectConfig(max_frames=250), workers=1, progress=False)
