@@ -23,7 +23,7 @@ MAX_REPS = 1000
 MAX_WORKERS = 256
 
 
-def check_agent_importable(name: str) -> None:
+def check_agent_importable(name: str, where: str = "langauto run: argument --agent") -> None:
     """Import ``--agent``'s module and find its class in a throw-away process (never in the harness's),
     so a typo fails the command at once instead of every route; UsageError otherwise."""
     import subprocess
@@ -44,13 +44,13 @@ def check_agent_importable(name: str) -> None:
         proc = subprocess.run([sys.executable, "-c", code, module, cls], env=env, capture_output=True, text=True,
                               timeout=120, stdin=subprocess.DEVNULL)
     except subprocess.TimeoutExpired:
-        raise UsageError(f"langauto run: argument --agent: importing {module} took more than 120 s") from None
+        raise UsageError(f"{where}: importing {module} took more than 120 s") from None
     if proc.returncode == 3:
-        raise UsageError(f"langauto run: argument --agent: module {module} has no class {cls!r}")
+        raise UsageError(f"{where}: module {module} has no class {cls!r}")
     if proc.returncode != 0:
         last = (proc.stderr.strip().splitlines() or ["it failed"])[-1]
         hint = " (the bevdriver agent is not installed)" if name in BUILTIN else ""
-        raise UsageError(f"langauto run: argument --agent: cannot import {module}{hint}: {last}")
+        raise UsageError(f"{where}: cannot import {module}{hint}: {last}")
 
 
 def check_agent_starts(cfg) -> str | None:
@@ -413,7 +413,7 @@ def _collect(args) -> int:
     if args.student_option and not args.student:
         raise UsageError("langauto collect: argument --student-option: only with --student")
     if args.student:
-        check_agent_importable(args.student)
+        check_agent_importable(args.student, "langauto collect: argument --student")
     cfg = CollectConfig(rig=args.rig, max_frames=args.max_frames, disturb_every_s=args.disturb_every_s,
                         disturb_s=args.disturb_s, disturb_steer=args.disturb_steer,
                         disturb_min_fraction=args.disturb_min_fraction, student=args.student or "",

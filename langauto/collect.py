@@ -154,7 +154,27 @@ def write_frame_record(folder: Path, frame, meas: dict, actors: dict) -> None:
     D.write_frame(folder, files)
 
 
-class DisturbedExpert:
+class _ExpertLabelled:
+    """What the collector's drivers share: the expert beside them, whose answer (``intended``) and plan
+    label each frame; ``who`` drove the last step."""
+
+    access, needs_sensors = "privileged", False
+    who, disturbed, last_waypoints = "expert", False, None
+
+    @property
+    def plan(self):
+        """The expert's ExpertPlan of the last step."""
+        return self.expert.agent.last_plan
+
+    def planned_positions(self):
+        """(50, 2) world xy of the expert's plan at the last step (``ExpertAgent.planned_positions``)."""
+        return self.expert.agent.planned_positions()
+
+    def close(self) -> None:
+        pass
+
+
+class DisturbedExpert(_ExpertLabelled):
     """The collector's driver: the privileged expert, with a steering disturbance added now and then.
 
     ``intended`` is the expert's own answer for the last step (what the dataset records as the
@@ -162,7 +182,7 @@ class DisturbedExpert:
     from their own seeded stream (``{seed}:disturbances``).
     """
 
-    access, needs_sensors, name = "privileged", False, "expert"
+    name = "expert"
 
     def __init__(self, cfg: CollectConfig, seed: int):
         from langauto.agents.process import InProcessAgent
@@ -173,17 +193,6 @@ class DisturbedExpert:
         self.next_at = max(1, int(self.rng.uniform(0.5, 1.5) * cfg.disturb_every_s / DT_S))
         self.until, self.size = -1, 0.0
         self.intended: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self.disturbed = False
-        self.last_waypoints = None
-
-    @property
-    def plan(self):
-        """The expert's ExpertPlan of the last step."""
-        return self.expert.agent.last_plan
-
-    def planned_positions(self):
-        """(50, 2) world xy of the expert's plan at the last step (``ExpertAgent.planned_positions``)."""
-        return self.expert.agent.planned_positions()
 
     def reset(self, info) -> None:
         self.expert.reset(info)
@@ -203,7 +212,7 @@ class DisturbedExpert:
         return (steer + self.size, throttle, brake) if on else self.intended
 
 
-class StudentWithExpert:
+class StudentWithExpert(_ExpertLabelled):
     """The distillation collector's driver (DAgger, Ross et al. 2011): the student drives; the privileged
     expert, beside it on the same state, answers every step (the frame's label: ``intended``, its
     ``plan``) and drives instead where it takes over:
@@ -217,7 +226,7 @@ class StudentWithExpert:
     level is told (``RouteInfo.for_level``; its observation is cut to its level's fields).
     """
 
-    access, needs_sensors, name = "privileged", True, "student+expert"
+    needs_sensors, name = True, "student+expert"
 
     def __init__(self, cfg: CollectConfig, seed: int):
         from langauto.agents.process import InProcessAgent, start_agent
@@ -226,15 +235,8 @@ class StudentWithExpert:
         self.student = start_agent(cfg.student, cfg.student_options)
         self.rng = random.Random(f"{seed}:takeover")
         self.intended: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self.disturbed, self.who, self.last_waypoints = False, "student", None
+        self.who = "student"
         self.off_route, self.expert_steps, self.stood = False, 0, 0
-
-    @property
-    def plan(self):
-        return self.expert.agent.last_plan
-
-    def planned_positions(self):
-        return self.expert.agent.planned_positions()
 
     def reset(self, info: RouteInfo) -> None:
         from langauto.agents.expert import Progress
@@ -246,14 +248,10 @@ class StudentWithExpert:
         self.line = info.plan.centreline
 
     def act(self, obs) -> tuple[float, float, float]:
-        from langauto.agents.base import Observation
-
         self.intended = self.expert.act(obs)
-        level = self.student.access
-        mine = obs if level == "privileged" else Observation(
-            obs.step, obs.time_s, obs.speed_mps, obs.instruction, obs.notice,
-            obs.cameras if self.student.needs_sensors else None, obs.lidar if self.student.needs_sensors else None,
-            obs.labels if level == "labels" else None, obs.instruction_id if level == "labels" else -1)
+        mine = obs.for_level(self.student.access)
+        if not self.student.needs_sensors:
+            mine = dataclasses.replace(mine, cameras=None, lidar=None)
         answer = self.student.act(mine)
         self.last_waypoints = self.student.last_waypoints
         e = obs.state.ego
@@ -304,13 +302,13 @@ class FrameWriter:
 
     def __call__(self, t: Tick) -> None:
         self.shown.append(t.shown)
-        self.drivers.append(getattr(self.driver, "who", "expert"))
+        self.drivers.append(self.driver.who)
         progress = float(self.wp_s[min(self.passed, len(self.wp_s) - 1)])  # where the step started
         plan = self.driver.plan
         meas = _measurements(t.state, Control(*t.sent), Control(*self.driver.intended), self.route, progress,
                              t.frame, plan.target_mps)
         meas["disturbed"] = self.driver.disturbed
-        meas["driver"] = getattr(self.driver, "who", "expert")
+        meas["driver"] = self.driver.who
         meas["plan_waypoints"] = [_to_ego_xy(meas["theta"], x - meas["x"], y - meas["y"])
                                   for x, y in self.driver.planned_positions()]
         self.route_s = on_route(meas, self.path.xy, self.path.s_m, self.route_s)
@@ -348,8 +346,7 @@ def collect_route(route: Route, out_dir: Path, cfg: CollectConfig = CollectConfi
         try:
             trace = ro.run(driver, RouteInfo(route.town, route.weather, "", course.framed.plan))
         finally:
-            if hasattr(driver, "close"):
-                driver.close()
+            driver.close()
         if course.log.termination not in ("completed", "stopped", "route_deviation", "timeout"):
             raise RuntimeError(f"{route.id}: {course.log.termination}: {course.log.crash}\n{trace}")
     n_frames = len(course.log.steps)

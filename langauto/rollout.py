@@ -153,14 +153,14 @@ def observation(access: str, step: int, st: WorldState, shown: Shown, frame) -> 
     if frame is not None:
         cameras = {name: cam.rgb for name, cam in frame.cameras.items()}
         lidar = frame.lidar
-        if access != "sensors":
+        if access != "sensors":  # (a sensors frame may be rendered without labels)
             lb = frame.labels
             labels = GroundTruth(lb.detection, lb.light_state, lb.stop_sign, lb.junction, lb.bev,
                                  {n: c.depth_m for n, c in frame.cameras.items() if c.depth_m is not None},
                                  {n: c.semantic for n, c in frame.cameras.items() if c.semantic is not None},
                                  frame.lidar_semantic)
-    return Observation(step, st.time_s, st.ego.speed_mps, shown.text, shown.notice, cameras, lidar, labels,
-                       shown.id if access != "sensors" else -1, st if access == "privileged" else None)
+    return Observation(step, st.time_s, st.ego.speed_mps, shown.text, shown.notice, cameras, lidar, labels, shown.id,
+                       st).for_level(access)
 
 
 def checked_control(sent) -> Control:

@@ -18,6 +18,7 @@ reads three numbers from it (:func:`control_numbers`) and builds its own Control
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 from dataclasses import dataclass
@@ -91,6 +92,16 @@ class Observation:
     labels: GroundTruth | None = None  # labels / privileged only
     instruction_id: int = -1  # labels / privileged only (-1 otherwise)
     state: WorldState | None = None  # privileged only
+
+    def for_level(self, access: str) -> "Observation":
+        """This observation cut to what an agent of ``access`` level is told (module docstring)."""
+        if access == "sensors":
+            return dataclasses.replace(self, labels=None, instruction_id=-1, state=None)
+        if access == "labels":
+            return dataclasses.replace(self, state=None)
+        if access == "privileged":
+            return self
+        raise ValueError(f"access {access!r}: expected one of {', '.join(ACCESS_LEVELS)}")
 
 
 class Agent:

@@ -168,6 +168,7 @@ class ExpertAgent(Agent):
             target = min(target, self.turn_mps)
         bend = self._curve_limit(s)
         target = min(target, bend)
+        free = target  # the limit before any stop: cruise, turns, bends (what _free_at computes)
         # in bends it looks less far ahead and aims a little into the bend, so the box stays in its lane (a
         # 5 m lookahead on pure pursuit alone left it 0.5-0.9 m off the centreline, into the oncoming lane)
         lookahead = max(2.5, 0.35 * e.speed_mps + 1.5) if bend < self.cruise_mps else max(3.5, 0.6 * e.speed_mps + 2.5)
@@ -191,8 +192,6 @@ class ExpertAgent(Agent):
         gap = self._gap(st, s, committed=inside or changing)
         if gap is not None:
             target = min(target, self._stop_for(gap - 4.0))
-        free = min(self.cruise_mps, self.turn_mps if any(a - 12.0 <= s <= b + 2.0
-                                                          for a, b in self.info.junction_spans_m) else math.inf, bend)
         if self._walker_near(st, s):  # SUMO's walkers do not look: pass them at a speed that can stop short
             target = min(target, WALKER_PASS_MPS)
             free = min(free, WALKER_PASS_MPS)
