@@ -9,7 +9,9 @@ it renders the rig, builds the observation, asks the agent, checks the control a
 Prints per rig the per-step times, ``totals=`` (process step / in-process step) and ``ratio=``
 (the in-process step plus the boundary's extra time per agent call, over the in-process step: the
 same figure, less sensitive to other work on the machine); target ratio <= 1.10 at the lmdrive rig
-(4 x 224x224 cameras, 64 x 900 LiDAR). Also the bare round trip of one observation.
+(4 x 224x224 cameras, 64 x 900 LiDAR). Also the bare round trip of one observation. Where bubblewrap
+runs here, the same through the sandbox (``--sandbox bwrap``: ``sandbox_ratio=``, target <= 1.10) and
+the agent's start time with and without it.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ class ConstantAgent(Agent):
         return (0.0, 0.3, 0.0)
 
 
-def drive(route, rig: str, steps: int, boundary: bool) -> tuple[float, float]:
+def drive(route, rig: str, steps: int, boundary: bool, sandbox: str = "none") -> tuple[float, float]:
     """(mean seconds per step, mean seconds of the agent call alone) over ``steps`` steps: the rollout's two
     halves (``observe``: instruction and rendering; ``advance``: control check, World step, log) around the call."""
     from langauto.agents.base import RouteInfo
@@ -48,7 +50,7 @@ def drive(route, rig: str, steps: int, boundary: bool) -> tuple[float, float]:
     sc = scenario_for(route, 0, cfg)
     name = "agent_boundary:ConstantAgent"
     if boundary:
-        agent = AgentProcess(name)
+        agent = AgentProcess(name, sandbox=sandbox)
     else:
         agent = InProcessAgent.__new__(InProcessAgent)  # ours, in-process, without the registry's name check
         agent.agent, agent.access, agent.needs_sensors, agent.name = ConstantAgent(), "sensors", True, "constant"
@@ -95,10 +97,23 @@ def round_trip(rig: str, n: int = 200) -> float:
     return (time.perf_counter() - t0) / n
 
 
+def start_s(sandbox: str, n: int = 5) -> float:
+    """Seconds from starting the agent's process to its hello (the mean of ``n``)."""
+    from langauto.agents.process import AgentProcess
+
+    total = 0.0
+    for _ in range(n):
+        t0 = time.perf_counter()
+        AgentProcess("agent_boundary:ConstantAgent", sandbox=sandbox).close()
+        total += time.perf_counter() - t0
+    return total / n
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=150)
     args = p.parse_args()
+    from langauto.agents.sandbox import bwrap_problem
     from langauto.routes import default_route_file, load_routes
 
     route = next(r for r in load_routes(default_route_file("tiny")) if r.town == "Town10")
@@ -112,6 +127,14 @@ def main() -> None:
         print(f"{rig:8s} in-process {1000 * inproc:6.1f} ms/step (agent call {1000 * inproc_act:.2f} ms)  "
               f"process {1000 * proc:6.1f} ms/step (agent call {1000 * proc_act:.2f} ms)  "
               f"bare round trip {1000 * rt:.2f} ms  totals={proc / inproc:.2f}  ratio={calls:.2f}")
+        if not bwrap_problem():
+            boxed, boxed_act = drive(route, rig, args.steps, boundary=True, sandbox="bwrap")
+            print(f"{rig:8s} sandboxed {1000 * boxed:6.1f} ms/step (agent call {1000 * boxed_act:.2f} ms)  "
+                  f"totals={boxed / inproc:.2f}  sandbox_ratio={(inproc + boxed_act - inproc_act) / inproc:.2f}")
+    if bwrap_problem():
+        print(f"no sandbox figures: {bwrap_problem()}")
+    else:
+        print(f"agent start: {1000 * start_s('none'):.0f} ms plain, {1000 * start_s('bwrap'):.0f} ms in bwrap")
 
 
 if __name__ == "__main__":

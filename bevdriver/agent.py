@@ -11,7 +11,8 @@ controller's ``brake_flag_p``; one with the optional safety heads caps the desir
 leading off the road; ``safety=False`` switches that off). ``guard=True`` (not the paper's, off
 by default) adds ``bevdriver.guard``: the raw LiDAR points in the waypoints' corridor cap the desired
 speed so the car stops short of the first obstacle; ``guard`` may also be a dict of ``GuardConfig``
-fields (it is then on).
+fields (it is then on). ``done_reset=True`` uses the completion flag as LMDrive does: where P(instruction
+done) passes 0.5, the history of frames is dropped (the instruction stays until the harness changes it).
 Nothing else reaches it: no route, no labels, no world state.
 """
 
@@ -30,13 +31,13 @@ class BEVDriverAgent(Agent):
     needs_sensors = True
 
     def __init__(self, checkpoint: str | None = None, threads: int = 1, blank_instruction: bool = False,
-                 safety: bool = True, guard: bool | dict = False, merge_lora: bool = False):
+                 safety: bool = True, guard: bool | dict = False, merge_lora: bool = False, done_reset: bool = False):
         import torch
 
         # one thread on purpose: with a second process busy beside it, OpenMP spin-waiting made a
         # ResNet-18 over four cameras 20x slower at 2 threads than at 1 (measured)
         torch.set_num_threads(max(1, int(threads)))
-        from bevdriver.checkpoint import load_checkpoint
+        from bevdriver.checkpoint import load_checkpoint, provenance
         from bevdriver.guard import GuardConfig
         from bevdriver.safety import SafetyConfig
         from langauto.control import PIDConfig, WaypointController
@@ -49,6 +50,7 @@ class BEVDriverAgent(Agent):
             self.model.merge_lora()
         self.lidar_points = int(meta.get("lidar_points", 4096))
         self.rig = meta.get("rig", "default")  # the sensor rig its data was rendered with: langauto run renders it
+        self.provenance = provenance(folder)  # its content hash (and recipe): every result row names it
         self.controller = WaypointController(PIDConfig.from_dict(meta.get("pid", {})))
         # the safety layer (not the paper's): a checkpoint with the safety heads and their rule, unless switched off
         if not isinstance(safety, bool):
@@ -65,14 +67,20 @@ class BEVDriverAgent(Agent):
             raise ValueError(f"guard: expected true, false or a dict of GuardConfig fields, got {guard!r}")
         self.last_guard: tuple[float, float] | None = None  # (speed cap m/s, obstacle arc m) of the last step
         self.blank_instruction = bool(blank_instruction)  # the language ablation: the model reads ""
+        if not isinstance(done_reset, bool):
+            raise ValueError(f"done_reset: expected true or false, got {done_reset!r}")
+        self.done_reset = done_reset
+        self.resets = 0  # history drops by the completion flag this route
         self.last_waypoints = None  # (5, 2) ego frame, for whoever draws them
         self.last_p_done = 0.0
         self.last_p_brake = None  # P(brake now) when the checkpoint has the brake flag
+        self.last_notes: dict[str, float] = {}  # the last step's numbers for the episode log
 
     def reset(self, info: RouteInfo) -> None:
         self.model.new_episode()
         self.controller.reset()
         self.last_limit = self.last_guard = None
+        self.resets = 0
 
     def act(self, obs: Observation):
         from bevdriver.data import frame_inputs
@@ -84,6 +92,9 @@ class BEVDriverAgent(Agent):
         text = "" if self.blank_instruction else obs.instruction
         out = self.model.step(cams, x["lidar"], obs.speed_mps, text)
         self.last_waypoints, self.last_p_done, self.last_p_brake = out.waypoints, out.p_done, out.p_brake
+        if self.done_reset and out.p_done > 0.5:  # the instruction is done: what comes next starts a fresh history
+            self.model.forget_frames()
+            self.resets += 1
         limit = None
         if self.safety is not None:
             from bevdriver.safety import speed_limit
@@ -97,4 +108,10 @@ class BEVDriverAgent(Agent):
 
             self.last_guard = guard_limit(frame.lidar, out.waypoints, self.guard)
             limit = self.last_guard[0] if limit is None else min(limit, self.last_guard[0])
-        return self.controller.step(out.waypoints, obs.speed_mps, out.p_brake, limit)
+        control = self.controller.step(out.waypoints, obs.speed_mps, out.p_brake, limit)
+        # the episode log's notes: the desired speed the waypoints ask for before any cap, and after them
+        wp = out.waypoints
+        raw = float(((wp[0] - wp[1]) ** 2).sum() ** 0.5) / self.controller.cfg.waypoint_dt_s
+        self.last_notes = {"desired_raw_mps": raw, "desired_mps": self.controller.last.desired_speed_mps,
+                           "p_done": out.p_done, **({"p_brake": out.p_brake} if out.p_brake is not None else {})}
+        return control

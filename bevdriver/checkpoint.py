@@ -5,7 +5,12 @@ DIR/config.json     {"model": BEVDriverConfig.to_dict(), "lidar_points": P, "pid
 DIR/weights.pt      float16 state dict of the tensors that differ from a fresh build of the config
 DIR/llm/            the LLM's base weights (float16) as a local Hugging Face folder, when it is small
                     (ours); a large one (a 7B folder) is referenced by its absolute path
+DIR/manifest.json   a published checkpoint's provenance (bevdriver.publish): its recipe, the commit
+                    and wall time of its training, its content hash, its headline rows
 ```
+
+``content_hash(DIR)``: the checkpoint's identity, a digest of what drives (config.json, weights.pt,
+llm/); every result row of the agent carries it (``provenance``).
 
 A fresh build is deterministic (``BEVDriverConfig.seed``; the Q-Former's text side from the
 MiniLM wheel; the LLM from ``llm.path``), so a tensor equal to its fresh value is not stored: the
@@ -52,6 +57,34 @@ def save_checkpoint(model, folder: str | Path, lidar_points: int = DEFAULT_LIDAR
     meta = {"model": cfg.to_dict(), "lidar_points": lidar_points, "pid": dataclasses.asdict(pid), **(extra or {})}
     (folder / "config.json").write_text(json.dumps(meta, indent=1))
     return folder
+
+
+def content_hash(folder: str | Path) -> str:
+    """16 hex digits of SHA-256 over config.json, weights.pt and every file of llm/ (names and bytes):
+    two checkpoints that drive alike by their files have the same hash; the manifest is not part of it."""
+    import hashlib
+
+    folder = Path(folder)
+    files = [folder / "config.json", folder / "weights.pt"] + (
+        sorted(f for f in (folder / "llm").rglob("*") if f.is_file()) if (folder / "llm").is_dir() else [])
+    h = hashlib.sha256()
+    for f in files:
+        h.update(str(f.relative_to(folder)).encode() + b"\0")
+        with D.reading(f):
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def provenance(folder: str | Path) -> dict[str, str]:
+    """What a result row says made the agent: the checkpoint's content hash and, for a published one,
+    its recipe and training commit (from manifest.json)."""
+    folder = Path(folder)
+    out = {"checkpoint": content_hash(folder)}
+    manifest = folder / "manifest.json"
+    if manifest.exists():
+        m = D.read_json(manifest)
+        out.update({k: str(m[k])[:100] for k in ("recipe", "commit") if k in m})
+    return out
 
 
 def _small_llm(cfg: BEVDriverConfig, limit_bytes: int = 200 << 20) -> bool:

@@ -6,6 +6,8 @@ bevdriver train-encoder --data D --out RUN  stage 1 (bevdriver.train encoder)
 bevdriver train --data D --init CKPT --out RUN [--end-to-end]   stage 2 (or the stage-3 ablation)
 bevdriver train-safety --data D --init CKPT --out RUN           the optional safety heads (bevdriver.safety)
 bevdriver eval-open-loop --checkpoint CKPT --data VAL          ADE / FDE / completion accuracy
+bevdriver recipe NAME --out DIR             a named recipe (bevdriver.recipe), every stage, resumable
+bevdriver publish DIR [--dest D]            DIR's checkpoint as the committed one, with its manifest
 ```
 Every training option of :class:`bevdriver.train.TrainConfig` is a flag (``--steps``, ``--batch-size`` ...).
 """
@@ -40,6 +42,14 @@ def _main(argv: list[str]) -> int:
         from bevdriver.train_safety import _main as safety_main
 
         return safety_main(argv[1:])
+    if argv and argv[0] == "recipe":
+        from bevdriver.recipe import _main as recipe_main
+
+        return recipe_main(argv[1:])
+    if argv and argv[0] == "publish":
+        from bevdriver.publish import _main as publish_main
+
+        return publish_main(argv[1:])
     if argv and argv[0] == "build-llm":
         from bevdriver.llm import _main as llm_main
 
@@ -49,7 +59,9 @@ def _main(argv: list[str]) -> int:
     sub = p.add_subparsers(dest="command", required=True)
     for name, text in (("build-llm", "the tiny LLM as a local HF folder"), ("train-encoder", "stage 1"),
                        ("train", "stage 2 (--end-to-end: the stage-3 ablation)"),
-                       ("train-safety", "the optional safety heads on a trained checkpoint's encoder")):
+                       ("train-safety", "the optional safety heads on a trained checkpoint's encoder"),
+                       ("recipe", "a named training recipe, every stage, from nothing (resumable)"),
+                       ("publish", "a recipe's checkpoint as the committed one, with its manifest")):
         sub.add_parser(name, help=text, add_help=False)
     ev = sub.add_parser("eval-open-loop", help="ADE/FDE of the waypoints and completion accuracy on a dataset",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)

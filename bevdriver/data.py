@@ -98,6 +98,27 @@ def _episodes(root: Path) -> list[Path]:
     return [root / ep["route_id"] for ep in episodes]
 
 
+def roots_of(data) -> list[Path]:
+    """The dataset folders of ``data``: one folder, or several (a distillation round's collection beside
+    the earlier ones), each written by ``langauto collect``; a folder named twice is an error."""
+    roots = [Path(data)] if isinstance(data, (str, Path)) else [Path(r) for r in data]
+    if not roots:
+        raise ValueError("--data: expected at least one dataset folder")
+    seen = set()
+    for r in roots:
+        if not (r / "index.json").exists():
+            raise ValueError(f"{r}: no index.json (expected a dataset folder written by langauto collect)")
+        if r.resolve() in seen:
+            raise ValueError(f"{r}: named twice in --data")
+        seen.add(r.resolve())
+    return roots
+
+
+def episodes_in(data) -> list[Path]:
+    """Every episode folder of ``data`` (one dataset folder or several: see :func:`roots_of`), in order."""
+    return [ep for root in roots_of(data) for ep in _episodes(root)]
+
+
 def lane_target(meas: dict) -> torch.Tensor:
     """(2,) float32: the car's place in its lane (``route_offset_m``, ``route_heading_rad``; recorder
     format 3), NaN where the frame was recorded without them (the lane loss then refuses the data)."""

@@ -243,6 +243,10 @@ class BEVDriver(nn.Module):
         self._instruction: str | None = None
         self._text: tuple | None = None  # (q_ids, q_mask, llm_text, llm_mask) of the current instruction
 
+    def forget_frames(self) -> None:
+        """Drop the frames of the history, keep the instruction (LMDrive's reset when the completion flag fires)."""
+        self._frames.clear()
+
     @torch.inference_mode()
     def step(self, cameras, lidar, speed_mps: float, instruction: str, timings: dict | None = None
              ) -> "StepOutput":

@@ -1,15 +1,24 @@
-"""Put a trained recipe's checkpoint where the agent finds it, with what made it.
+"""Put a recipe's checkpoint where the agent finds it, with what made it: an explicit step, never part of training.
 
-``python -m bevdriver.publish RUNS_DIR DEST "COMMAND" [STAGE]``: copies ``RUNS_DIR/STAGE/checkpoint``
-(STAGE: ``pipeline``, the default, ``tune`` when the recipe fine-tuned the pipeline, or ``safety``
-when it fitted the safety heads on one of those) to DEST and beside it the training logs of every
-stage (the LLM's pre-training, the encoder, the pipeline, the fine-tuning, the safety heads), their
-loss curves and ``command.txt`` (the exact command); refuses if DEST would pass 30 MB (the limit for
-a committed checkpoint).
+``bevdriver publish DIR [--dest bevdriver/checkpoints/tiny] [--results RUN ...]``: DIR is a finished
+``bevdriver recipe`` folder (its ``recipe.json``). Copies its last stage's checkpoint to DEST, beside it
+every stage's training log, loss curve and run settings, and writes ``manifest.json``:
+
+- ``recipe``, ``about``, ``settings`` (every stage's), ``command`` (the one that remakes it);
+- ``commit`` (the code the recipe ran), ``stages`` (each stage's wall time), ``wall_minutes``;
+- ``data``: each collection's episodes and frames;
+- ``checkpoint``: the content hash (``bevdriver.checkpoint.content_hash``) that every result row of
+  the agent carries;
+- ``rows``: the headline rows of the given results folders (``langauto run`` output of this very
+  checkpoint: a row of another checkpoint is refused), one line per tier.
+
+Refuses a DEST over 30 MB (the limit for a committed checkpoint), a DEST that is or holds DIR, and an
+unfinished recipe.
 """
 
 from __future__ import annotations
 
+import json
 import shutil
 import sys
 from pathlib import Path
@@ -17,51 +26,89 @@ from pathlib import Path
 from langauto import dataset as D
 
 LIMIT_BYTES = 30 << 20
+DEFAULT_DEST = Path(__file__).parent / "checkpoints" / "tiny"
+LOGS = ("pretrain_log.jsonl", "pretrain.json", "train_log.jsonl", "loss.png", "run.json")
 
 
-STAGES = ("pipeline", "tune", "safety")
+def _data_of(runs: Path, stages: list[str]) -> dict:
+    out = {}
+    for folder in [runs / "train"] + [runs / s / "data" for s in stages if s.startswith("round")]:
+        index = folder / "index.json"
+        if index.exists():
+            eps = D.read_json(index, list)
+            out[str(folder.relative_to(runs))] = {"episodes": len(eps), "frames": sum(int(e.get("frames", 0)) for e in eps)}
+    return out
 
 
-def _on_tune(runs: Path) -> bool:
-    """Whether the safety heads were fitted on the fine-tuned checkpoint (their run.json's ``init``)."""
-    run = runs / "safety" / "run.json"
-    if not run.exists():
-        return False
-    init = D.read_json(run).get("init", "")
-    if not isinstance(init, str):
-        raise ValueError(f"{run}: field 'init': expected the checkpoint folder's path, got {init!r}")
-    return Path(init).parent.name == "tune"
+def headline_rows(results: list[Path], checkpoint: str) -> list[dict]:
+    """Per results folder, its tier lines (DS / RC / IS with 95 % intervals); every row must name ``checkpoint``."""
+    from langauto.report import summarise
+    from langauto.runner import read_results
+
+    out = []
+    for run in results:
+        rows = read_results(Path(run) / "results.jsonl")
+        if not rows:
+            raise ValueError(f"{run}: no results.jsonl rows")
+        other = {r.get("agent_provenance", {}).get("checkpoint", "none") for r in rows} - {checkpoint}
+        if other:
+            raise ValueError(f"{run}: rows of another checkpoint ({', '.join(sorted(other))}, not {checkpoint})")
+        for line in summarise(rows):
+            if line["town"] == "all" and line["tier"] != "all":
+                out.append({"results": str(run), "tier": line["tier"], "routes": line["routes"], "reps": line["reps"],
+                            **{k: round(line[k], 3) for k in ("DS", "DS_ci95", "RC", "RC_ci95", "IS", "IS_ci95")},
+                            "completed": line["completed"], "of": line["completed"] + line["failed"],
+                            "scenarios": sorted({str(r.get("scenarios", "none")) for r in rows})})
+    return out
 
 
-def publish(runs: Path, dest: Path, command: str, stage: str = "pipeline") -> Path:
+def publish(runs: Path, dest: Path = DEFAULT_DEST, results: list[Path] = ()) -> Path:
+    from bevdriver.checkpoint import content_hash
+    from bevdriver.recipe import recipe_from_dict
+
     runs, dest = Path(runs), Path(dest)
-    if stage not in STAGES:
-        raise ValueError(f"stage: expected one of {', '.join(STAGES)}, got {stage!r}")
-    src = runs / stage / "checkpoint"
+    record_file = runs / "recipe.json"
+    if not record_file.exists():
+        raise FileNotFoundError(f"{runs}: no recipe.json (expected a `bevdriver recipe NAME --out DIR` folder)")
+    record = D.read_json(record_file)
+    with D.reading(record_file):
+        recipe = recipe_from_dict(record["recipe"])
+    stages = recipe.stages()
+    missing = [s for s in stages if s not in record.get("stages", {})]
+    if missing:
+        raise ValueError(f"{runs}: the recipe is not finished (stages left: {', '.join(missing)}): run it again")
+    src = runs / stages[-1] / "checkpoint"
     if not (src / "weights.pt").exists():
         raise FileNotFoundError(f"{src}: no trained checkpoint")
     if dest.exists() and not dest.is_dir():
         raise ValueError(f"{dest}: exists and is not a folder (DEST is the checkpoint folder, replaced)")
-    stages = ["llm", "encoder", "pipeline"] + (["tune"] if stage == "tune" or (stage == "safety" and _on_tune(runs))
-                                               else []) + (["safety"] if stage == "safety" else [])
-    target = dest.resolve()
-    for read in [runs / name for name in stages]:  # DEST is replaced: it must not be, hold or lie in what is read
-        r = read.resolve()
-        if target == r or target in r.parents or r in target.parents:
-            raise ValueError(f"{dest}: would replace the run it publishes from ({read}): choose another DEST")
+    target, r = dest.resolve(), runs.resolve()
+    if target == r or target in r.parents or r in target.parents:
+        raise ValueError(f"{dest}: would replace the run it publishes from ({runs}): choose another DEST")
+    checkpoint = content_hash(src)
+    rows = headline_rows([Path(p) for p in results], checkpoint)  # before DEST is touched
+    seconds = {s: record["stages"][s]["seconds"] for s in stages}
+    manifest = {"recipe": recipe.name, "about": recipe.about, "command": f"bevdriver recipe {recipe.name} --out DIR",
+                "commit": record.get("commit", "unknown"), "stages": seconds,
+                "wall_minutes": round(sum(seconds.values()) / 60.0, 1), "data": _data_of(runs, stages),
+                "checkpoint": checkpoint, "rows": rows, "settings": record["recipe"]}
+    staged = dest.parent / f".{dest.name}.publishing"  # built beside DEST; DEST is replaced only when it passes
+    if staged.exists():
+        shutil.rmtree(staged)
+    shutil.copytree(src, staged)
+    for name in stages:
+        for f in LOGS:
+            if (runs / name / f).exists():
+                shutil.copy(runs / name / f, staged / f"{name}_{f}")
+    (staged / "manifest.json").write_text(json.dumps(manifest, indent=1))
+    size = sum(f.stat().st_size for f in staged.rglob("*") if f.is_file())
+    if size > LIMIT_BYTES:
+        shutil.rmtree(staged)
+        raise ValueError(f"{src}: {size / 2**20:.1f} MB, over the 30 MB a committed checkpoint may have")
     if dest.exists():
         shutil.rmtree(dest)
-    shutil.copytree(src, dest)
-    for name in stages:
-        for f, out in (("pretrain_log.jsonl", f"{name}_train_log.jsonl"), ("train_log.jsonl", f"{name}_train_log.jsonl"),
-                       ("loss.png", f"{name}_loss.png"), ("run.json", f"{name}_run.json")):
-            if (runs / name / f).exists():
-                shutil.copy(runs / name / f, dest / out)
-    (dest / "command.txt").write_text(command.strip() + "\n")
-    size = sum(f.stat().st_size for f in dest.rglob("*") if f.is_file())
-    if size > LIMIT_BYTES:
-        raise ValueError(f"{dest}: {size / 2**20:.1f} MB, over the 30 MB a committed checkpoint may have")
-    print(f"{dest}: {size / 2**20:.1f} MB")
+    staged.replace(dest)
+    print(f"{dest}: {size / 2**20:.1f} MB, checkpoint {checkpoint}")
     return dest
 
 
@@ -74,13 +121,13 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str]) -> int:
     import argparse
 
-    p = argparse.ArgumentParser(prog="python -m bevdriver.publish", description=__doc__.splitlines()[0])
-    p.add_argument("runs", type=Path, help="the recipe's folder (llm/, encoder/, pipeline/, tune/)")
-    p.add_argument("dest", type=Path, help="where the checkpoint goes (replaced)")
-    p.add_argument("command", help="the exact command that made it, for command.txt")
-    p.add_argument("stage", nargs="?", default="pipeline", choices=STAGES)
+    p = argparse.ArgumentParser(prog="bevdriver publish", description=__doc__.splitlines()[0])
+    p.add_argument("runs", type=Path, help="a finished `bevdriver recipe` folder")
+    p.add_argument("--dest", type=Path, default=DEFAULT_DEST, help="where the checkpoint goes (replaced)")
+    p.add_argument("--results", type=Path, nargs="+", default=[], help="results folders of this checkpoint: "
+                   "their tier lines go into the manifest")
     a = p.parse_args(argv)
-    publish(a.runs, a.dest, a.command, a.stage)
+    publish(a.runs, a.dest, a.results)
     return 0
 
 

@@ -75,6 +75,7 @@ class TrainConfig:
     log_every: int = 10
     turn_repeat: int = 3  # stages 2-3: a window whose last frame turns (|y| > 1 m at 2.5 s) is drawn this often
     end_repeat: int = 3  # ... a window ending where its instruction is done (the completion target)
+    brake_repeat: int = 1  # ... a window ending where the expert brakes while moving (1: as any other)
     still_keep: int = 3  # ... of the windows standing still (< 0.3 m in 2.5 s), one in this many is used
     seed: int = 0
     threads: int = 2  # torch threads for training (no other process competes with it)
@@ -84,7 +85,7 @@ class TrainConfig:
         if self.stage not in STAGES:
             raise ValueError(f"stage: expected one of {STAGES}, got {self.stage!r}")
         for name in ("steps", "batch_size", "history", "clip_stride", "lidar_points", "save_every", "log_every",
-                     "threads", "turn_repeat", "end_repeat", "still_keep"):
+                     "threads", "turn_repeat", "end_repeat", "brake_repeat", "still_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
         for name in ("max_speed_mps", "road_weight", "lane_weight", "brake_weight"):  # checked here, not when the checkpoint is written at the end
@@ -118,10 +119,10 @@ class WindowDataset(Dataset):
     instruction was shown (``shown_end``: past a clip's 20 s cap, as an agent keeps seeing it) and at
     the span's end, and holds up to ``history`` frames from the clip's start on (as the agent's
     history, which starts afresh at each new instruction). Frames come as cached BEV tokens
-    (``features``: episode folder name -> (frames, S, d) float16 tensor and the frame steps) or,
-    without, as sensor inputs."""
+    (``features``: episode folder -> (frames, S, d) float16 tensor and the frame steps) or, without,
+    as sensor inputs. ``root``: one dataset folder or several (aggregated distillation rounds)."""
 
-    def __init__(self, root: Path, history: int, stride: int, lidar_points: int, features: dict | None = None,
+    def __init__(self, root, history: int, stride: int, lidar_points: int, features: dict | None = None,
                  waypoint_target: str = "driven"):
         from bevdriver import data as BD
 
@@ -129,7 +130,12 @@ class WindowDataset(Dataset):
         self.history, self.lidar_points, self.features = history, lidar_points, features
         self.waypoint_target = D.checked_target(waypoint_target)
         self.items: list[tuple[Path, dict, int]] = []
-        for ep_dir in BD._episodes(Path(root)):
+        episodes = BD.episodes_in(root)
+        driven_by_student = [ep.name for ep in episodes if _student_frames(ep)]
+        if driven_by_student and self.waypoint_target != "plan":
+            raise ValueError(f"waypoint_target {waypoint_target!r}: {driven_by_student[0]} was driven by a student "
+                             "(langauto collect --student), whose own path is no target: train on --waypoint-target plan")
+        for ep_dir in episodes:
             for clip in D.read_clips(ep_dir):
                 last = clip.get("shown_end", clip["end"])
                 ends = list(range(clip["start"] + stride - 1, last, stride)) + [last]
@@ -141,14 +147,18 @@ class WindowDataset(Dataset):
         return len(self.items)
 
     def kinds(self) -> list[str]:
-        """Each window's kind, from its last frame: end (its instruction done there), turn (|y| > 1 m
-        2.5 s ahead), still (< 0.3 m driven in 2.5 s) or plain."""
+        """Each window's kind, from its last frame: end (its instruction done there), brake (moving at
+        >= BRAKE_MOVING_MPS while the expert brakes or asks for under half the speed), turn (|y| > 1 m
+        2.5 s ahead), still (< 0.3 m in 2.5 s) or plain; turn and still by the training target."""
         out = []
         for ep_dir, clip, end in self.items:
             meas = self.D.read_measurements(self.D.frame_dir(ep_dir, end))
-            last = self.D.waypoint_targets(meas["future_waypoints"])[-1]  # (2,) 2.5 s ahead, as driven (either target)
+            last = self.D.frame_waypoints(meas, self.waypoint_target)[0][-1]  # (2,) 2.5 s ahead
+            moving = float(meas["speed"]) >= BRAKE_MOVING_MPS
             if end == clip["end"] and clip.get("completed", True):
                 out.append("end")
+            elif moving and (meas["should_brake"] or float(meas["target_speed"]) < 0.5 * float(meas["speed"])):
+                out.append("brake")
             elif abs(float(last[1])) > 1.0:
                 out.append("turn")
             else:
@@ -166,7 +176,7 @@ class WindowDataset(Dataset):
         brake = torch.zeros(t, dtype=torch.long)  # (T,) 1 where the expert brakes (should_brake)
         out: dict = {}
         if self.features is not None:
-            feats, index = self.features[ep_dir.name]
+            feats, index = self.features[ep_dir]
             rows = torch.tensor([index[s] for s in steps])
             bev = feats[rows].float()  # (n, S, d)
             out["bev"] = torch.cat([bev, bev.new_zeros(t - n, *bev.shape[1:])])  # (T, S, d)
@@ -196,9 +206,15 @@ class WindowDataset(Dataset):
         brake[j] = int(meas["should_brake"])
 
 
+def _student_frames(ep_dir: Path) -> int:
+    """How many of an episode's frames a distillation student drove (0 for an expert collection)."""
+    f = ep_dir / "episode.json"
+    return int(D.read_json(f).get("student_frames", 0)) if f.exists() else 0
+
+
 def pool_of(kinds: list[str], cfg: TrainConfig) -> list[int]:
-    """The windows one epoch draws from: turn and end windows repeated, all but one in ``still_keep``
-    of the still ones left out (kept ones spread evenly); plain ones once."""
+    """The windows one epoch draws from: turn, brake and end windows repeated, all but one in
+    ``still_keep`` of the still ones left out (kept ones spread evenly); plain ones once."""
     pool, still = [], 0
     for i, kind in enumerate(kinds):
         if kind == "still":
@@ -206,7 +222,7 @@ def pool_of(kinds: list[str], cfg: TrainConfig) -> list[int]:
             if (still - 1) % cfg.still_keep == 0:
                 pool.append(i)
         else:
-            pool.extend([i] * {"turn": cfg.turn_repeat, "end": cfg.end_repeat}.get(kind, 1))
+            pool.extend([i] * {"turn": cfg.turn_repeat, "end": cfg.end_repeat, "brake": cfg.brake_repeat}.get(kind, 1))
     return pool
 
 
@@ -275,20 +291,29 @@ def _cached(f: Path) -> dict | None:
     return blob if ok else None
 
 
+def cache_name(ep_dir: Path) -> str:
+    """An episode's cache file name: its folder name and a digest of its episode.json (the same episode
+    of another round's folder, or of a moved folder, finds its tokens; another one of that name does not)."""
+    f = ep_dir / "episode.json"
+    key = f.read_bytes() if f.exists() else str(ep_dir.resolve()).encode()
+    return f"{ep_dir.name}.{hashlib.sha256(key).hexdigest()[:12]}.pt"
+
+
 @torch.no_grad()
-def cache_features(model, root: Path, cache: Path, lidar_points: int, progress: bool = True) -> dict:
+def cache_features(model, root, cache: Path, lidar_points: int, progress: bool = True) -> dict:
     """Every frame's BEV tokens from the frozen encoder, one float16 file per episode under
-    ``cache/<encoder hash>/`` (computed once; a changed encoder gets a new folder)."""
+    ``cache/<encoder hash>/`` (computed once; a changed encoder gets a new folder), keyed by episode
+    folder. ``root``: one dataset folder or several; only episodes not yet cached are encoded."""
     from bevdriver import data as BD
 
     folder = Path(cache) / encoder_hash(model)
     folder.mkdir(parents=True, exist_ok=True)
     model.encoder.eval()
     out = {}
-    episodes = BD._episodes(Path(root))
+    episodes = BD.episodes_in(root)
     bar = _bar(len(episodes), "caching BEV features", progress)
     for ep_dir in episodes:
-        f = folder / f"{ep_dir.name}.pt"
+        f = folder / cache_name(ep_dir)
         blob = _cached(f)
         if blob is None:
             steps = sorted(int(p.name) for p in (ep_dir / D.FRAMES_DIR).iterdir() if p.name.isdigit())
@@ -302,7 +327,7 @@ def cache_features(model, root: Path, cache: Path, lidar_points: int, progress: 
             tmp = f.with_suffix(".tmp")
             torch.save(blob, tmp)
             tmp.replace(f)
-        out[ep_dir.name] = (blob["features"], {s: i for i, s in enumerate(blob["steps"])})
+        out[ep_dir] = (blob["features"], {s: i for i, s in enumerate(blob["steps"])})
         if bar is not None:
             bar.update(1)
     if bar is not None:
@@ -412,6 +437,7 @@ def loss_of(cfg: TrainConfig, model, heads, batch: dict) -> tuple[torch.Tensor, 
 def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, progress: bool = True,
           stop_after: int | None = None, cache: Path | None = None) -> Path | None:
     """Run (or resume) one stage into ``out``; returns the checkpoint folder it writes at the end.
+    ``data``: one dataset folder or several (the earlier rounds' and a distillation round's).
     ``stop_after``: stop (as a kill would, right after saving) at that step; returns None. ``cache``:
     where stage 2 caches the frozen encoder's tokens (default OUT/features; the folder of an earlier
     run on the same data serves, as the cache is keyed by the encoder's weights)."""
@@ -426,14 +452,21 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     if cache is not None and cfg.stage != "pipeline":
         raise ValueError(f"a feature cache is for the pipeline stage (frozen encoder), not {cfg.stage}")
     out.mkdir(parents=True, exist_ok=True)
-    stamp = {"config": dataclasses.asdict(cfg), "data": str(Path(data).resolve()), "init": init or ""}
+    from bevdriver.data import roots_of
+
+    roots = roots_of(data)
+    resolved = [str(r.resolve()) for r in roots]
+    stamp = {"config": dataclasses.asdict(cfg), "data": resolved[0] if len(roots) == 1 else resolved, "init": init or ""}
     run_file = out / "run.json"
     if run_file.exists() and D.read_json(run_file) != stamp:
         raise ValueError(f"{out} holds a run of another configuration: use a new --out folder")
     run_file.write_text(json.dumps(stamp, indent=1))
     torch.manual_seed(cfg.seed)
     model, heads, opt, peaks, init_meta = build(cfg, init)
-    rig = D.dataset_rig(data)  # the checkpoint names the rig its data was rendered with
+    rigs = {r: D.dataset_rig(r) for r in roots}  # the checkpoint names the rig its data was rendered with
+    if len(set(rigs.values())) > 1:
+        raise ValueError(f"--data: folders rendered with several rigs ({', '.join(f'{r}: {g}' for r, g in rigs.items())})")
+    rig = rigs[roots[0]]
     if init and init_meta.get("rig", "default") != rig:
         raise ValueError(f"{data} was rendered with the {rig!r} rig, --init {init} trained on the "
                          f"{init_meta.get('rig', 'default')!r} rig: train on data of one rig")
@@ -454,16 +487,18 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
         kept = [x for k, x in enumerate(lines, 1) if _log_step(x, k, k == len(lines)) <= start]
     log_file.write_text("".join(x + "\n" for x in kept))
     if cfg.stage == "encoder":
-        dataset = FrameDataset(data, cfg.lidar_points)
+        if len(roots) > 1:
+            raise ValueError("stage 1 (the encoder) trains on one dataset folder")
+        dataset = FrameDataset(data if isinstance(data, (str, Path)) else roots[0], cfg.lidar_points)
     elif cfg.stage == "pipeline":
-        feats = cache_features(model, data, Path(cache) if cache else out / "features", cfg.lidar_points, progress)
-        dataset = WindowDataset(data, cfg.history, cfg.clip_stride, cfg.lidar_points, feats, cfg.waypoint_target)
+        feats = cache_features(model, roots, Path(cache) if cache else out / "features", cfg.lidar_points, progress)
+        dataset = WindowDataset(roots, cfg.history, cfg.clip_stride, cfg.lidar_points, feats, cfg.waypoint_target)
     else:
-        dataset = WindowDataset(data, cfg.history, cfg.clip_stride, cfg.lidar_points,
+        dataset = WindowDataset(roots, cfg.history, cfg.clip_stride, cfg.lidar_points,
                                 waypoint_target=cfg.waypoint_target)
     pool = list(range(len(dataset))) if cfg.stage == "encoder" else pool_of(dataset.kinds(), cfg)
     if len(pool) < cfg.batch_size:
-        raise ValueError(f"{data}: {len(pool)} training samples, fewer than one batch of {cfg.batch_size}")
+        raise ValueError(f"{', '.join(map(str, roots))}: {len(pool)} training samples, fewer than one batch of {cfg.batch_size}")
     model.train()
     if heads is not None:
         heads.train()
@@ -573,7 +608,8 @@ def _main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="python -m bevdriver.train", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("stage", choices=STAGES)
-    p.add_argument("--data", required=True, help="a dataset folder written by langauto collect")
+    p.add_argument("--data", required=True, nargs="+", help="a dataset folder written by langauto collect "
+                   "(stages 2-3: several, e.g. the expert's collection and distillation rounds)")
     p.add_argument("--out", required=True, help="the run folder (resumes what is there)")
     p.add_argument("--init", help="a checkpoint folder to start from (stages 2 and 3: stage 1's checkpoint)")
     add_flags(p, TrainConfig, skip=("stage",))  # bool fields are switches: --brake-only
@@ -583,7 +619,7 @@ def _main(argv: list[str]) -> int:
     a = p.parse_args(argv)
     values = flag_values(a, TrainConfig, skip=("stage",))
     cfg = TrainConfig(stage=a.stage, **values)
-    print(train(cfg, Path(a.data), Path(a.out), a.init, progress=not a.quiet, cache=a.cache))
+    print(train(cfg, [Path(d) for d in a.data] if len(a.data) > 1 else Path(a.data[0]), Path(a.out), a.init, progress=not a.quiet, cache=a.cache))
     return 0
 
 

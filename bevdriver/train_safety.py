@@ -57,21 +57,21 @@ class SafetyTrainConfig:
         return from_known(cls, d, "SafetyTrainConfig")
 
 
-def labels_of(data: Path, features: dict) -> dict[str, tuple]:
-    """Per cached episode: (detection (N, 20, 20, 7), light (N,), junction (N,), road (N, 20, 20)) in the
+def labels_of(features: dict) -> dict[Path, tuple]:
+    """Per cached episode folder: (detection (N, 20, 20, 7), light (N,), junction (N,), road (N, 20, 20)) in the
     cache's frame order."""
     out = {}
-    for name, (_feats, index) in features.items():
+    for ep_dir, (_feats, index) in features.items():
         steps = sorted(index, key=index.get)
         det, light, junction, road = [], [], [], []
         for s in steps:
-            folder = D.frame_dir(Path(data) / name, s)
+            folder = D.frame_dir(ep_dir, s)
             meas = D.read_measurements(folder)
             det.append(D.read_detection(folder))
             light.append(light_label(meas))
             junction.append(bool(meas["is_junction"]))
             road.append(road_grid(D.read_birdview(folder)))
-        out[name] = (torch.from_numpy(np.stack(det)), torch.tensor(light), torch.tensor(junction), torch.stack(road))
+        out[ep_dir] = (torch.from_numpy(np.stack(det)), torch.tensor(light), torch.tensor(junction), torch.stack(road))
     return out
 
 
@@ -144,7 +144,7 @@ def train_safety(cfg: SafetyTrainConfig, data: Path, init: Path, out: Path, rule
     model.add_safety_heads()
     points = cfg.lidar_points or int(meta.get("lidar_points", 4096))
     features = cache_features(model, Path(data), Path(cache) if cache else out / "features", points, progress)
-    labels = labels_of(Path(data), features)
+    labels = labels_of(features)
     names = sorted(features)
     held = names[len(names) - cfg.val_episodes:]
     train_split = _gather(features, labels, names[:len(names) - cfg.val_episodes])

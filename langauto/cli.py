@@ -17,7 +17,8 @@ from pathlib import Path
 
 from langauto.errors import InputError, UsageError, one_line, reported
 from langauto.options import (Parser, agent_name, agent_option, existing_dir, existing_file, map_ref, nonneg_float,
-                              nonneg_int, out_dir, out_file, positive_float, positive_int, run_dir, weather_name)
+                              nonneg_int, out_dir, out_file, positive_float, positive_int, route_seed, run_dir,
+                              weather_name)
 
 MAX_REPS = 1000
 MAX_WORKERS = 256
@@ -61,7 +62,8 @@ def check_agent_starts(cfg) -> str | None:
     from langauto.agents.process import AgentFailure, start_agent
 
     try:
-        agent = start_agent(cfg.agent, cfg.agent_options, cfg.agent_step_timeout_s, cfg.agent_first_step_timeout_s)
+        agent = start_agent(cfg.agent, cfg.agent_options, cfg.agent_step_timeout_s, cfg.agent_first_step_timeout_s,
+                            cfg.sandbox)
         agent.close()
         return agent.rig
     except AgentFailure as exc:
@@ -293,6 +295,44 @@ def _select(routes, towns) -> list:
     return [r for r in routes if r.town in wanted or map_label(r.town) in wanted]
 
 
+def _sandbox(mode: str, agent: str) -> str:
+    """``--sandbox``, resolved once for the run: bwrap or none (auto: bwrap where it works, said once if not)."""
+    from langauto.agents import IN_PROCESS
+    from langauto.agents.sandbox import bwrap_problem, resolve
+
+    if agent in IN_PROCESS:
+        return "none"  # ours, in the route's process: no worker to put in a sandbox
+    try:
+        chosen = resolve(mode)
+    except ValueError as exc:
+        raise UsageError(f"langauto run: argument --sandbox: {exc}") from None
+    if mode == "auto" and chosen == "none":
+        print(f"langauto run: no sandbox: {bwrap_problem()}; the agent runs as a plain process, which can read "
+              "its user's files (--sandbox none: the same, without this note)", file=sys.stderr)
+    return chosen
+
+
+def _drawn_seed(out: Path) -> int:
+    """``--route-seed random``'s seed: drawn from the OS for a new run folder, read back from the
+    config.json of one that ended (``route_seed_drawn``); a folder whose random run was stopped before
+    its end has no seed to read (it was never written down): refused."""
+    import secrets
+
+    from langauto.dataset import read_json
+    from langauto.options import MAX_ROUTE_SEED
+    from langauto.runner import read_results
+
+    config = out / "config.json"
+    before = read_json(config) if config.exists() else {}
+    if isinstance(before.get("route_seed_drawn"), int) and not isinstance(before["route_seed_drawn"], bool):
+        return before["route_seed_drawn"]
+    if (out / "results.jsonl").exists() and read_results(out / "results.jsonl"):
+        raise UsageError(f"langauto run: argument --route-seed: {out} holds a run that was stopped before its end "
+                         "(a random seed is written down only when the run ends, so its routes cannot be made "
+                         "again): use a new --out folder")
+    return secrets.randbelow(MAX_ROUTE_SEED + 1)
+
+
 def _run(args) -> int:
     from langauto.instructions import PRESETS as INSTRUCTION_PRESETS
     from langauto.report import write_reports
@@ -303,12 +343,14 @@ def _run(args) -> int:
         raise UsageError("langauto run: argument --address: only with --backend ray")
     if args.route_seed is not None and args.routes:
         raise UsageError("langauto run: give --routes or --route-seed, not both")
+    drawn = _drawn_seed(Path(args.out)) if args.route_seed == "random" else None
     if args.route_seed is not None:  # fresh routes no agent has seen (the committed files are public)
         from langauto.routes import DEFAULT_COUNTS, benchmark_routes
         from towns import TOWN_NAMES
 
         towns = tuple(args.towns or TOWN_NAMES)
-        routes = benchmark_routes(towns, {t: DEFAULT_COUNTS[t] for t in args.tier}, args.route_seed)
+        routes = benchmark_routes(towns, {t: DEFAULT_COUNTS[t] for t in args.tier},
+                                  drawn if drawn is not None else args.route_seed)
     else:
         files = [Path(args.routes)] if args.routes else [default_route_file(t) for t in args.tier]
         routes = _select([r for f in files for r in load_routes(f)], args.towns)
@@ -323,7 +365,8 @@ def _run(args) -> int:
                     wall_timeout_s=args.wall_timeout_s, agent_options=options,
                     agent_step_timeout_s=args.agent_step_timeout_s,
                     agent_first_step_timeout_s=args.agent_first_step_timeout_s, episode_logs=args.episode_logs,
-                    route_seed=args.route_seed, video_dir=str(Path(args.out) / "videos") if args.video else "")
+                    route_seed=args.route_seed, video_dir=str(Path(args.out) / "videos") if args.video else "",
+                    sandbox=_sandbox(args.sandbox, args.agent))
     if not args.address and pending_runs(routes, cfg.reps, Path(args.out)):  # before any route runs (a cluster's
         trained_on = check_agent_starts(cfg)  # workers, not this machine, start it there; a finished run resumes
         if trained_on and args.rig and args.rig != trained_on and not args.rig_override:  # with none)
@@ -333,7 +376,7 @@ def _run(args) -> int:
         if trained_on and not args.rig:
             cfg = dataclasses.replace(cfg, rig=trained_on)
     rows = run_benchmark(routes, cfg, Path(args.out), workers=args.workers, progress=not args.quiet,
-                         backend=args.backend, address=args.address)
+                         backend=args.backend, address=args.address, drawn_seed=drawn)
     paths = write_reports(rows, Path(args.out), f"LangAuto-SUMO: {args.agent}, {', '.join(args.tier)}")
     print(paths["md"].read_text())
     print("wrote " + ", ".join(str(p) for p in [Path(args.out) / "results.jsonl", *paths.values()]))
@@ -497,9 +540,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--backend", choices=["local", "ray"], default="local", help="local processes or Ray tasks")
     run.add_argument("--address", help="a Ray cluster address (with --backend ray)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
-    run.add_argument("--route-seed", type=nonneg_int(2**63 - 1),
-                     help="generate fresh routes with this seed for the tiers and towns "
-                     "asked for, instead of the committed (public) files; use a large secret number")
+    run.add_argument("--route-seed", type=route_seed,
+                     help="generate fresh routes for the tiers and towns asked for, instead of the committed "
+                     "(public) files: 'random' (a leaderboard run: drawn from the OS, given to no agent or route "
+                     "process, written to OUT/config.json when the run ends) or a number, to make a set again")
+    run.add_argument("--sandbox", choices=("auto", "bwrap", "none"), default="auto",
+                     help="run the agent's process in bubblewrap (its own PID namespace, no network, a private /tmp, "
+                     "read-only code and its own files only); auto: where bwrap works here")
     run.add_argument("--episode-logs", action="store_true",
                      help="keep each route's per-step log in OUT/episodes (for langauto rescore)")
     run.add_argument("--agent-step-timeout-s", type=positive_float(3600.0), default=5.0,

@@ -159,7 +159,7 @@ class _ExpertLabelled:
     label each frame; ``who`` drove the last step."""
 
     access, needs_sensors = "privileged", False
-    who, disturbed, last_waypoints = "expert", False, None
+    who, disturbed, last_waypoints, last_notes = "expert", False, None, None
 
     @property
     def plan(self):
@@ -253,7 +253,7 @@ class StudentWithExpert(_ExpertLabelled):
         if not self.student.needs_sensors:
             mine = dataclasses.replace(mine, cameras=None, lidar=None)
         answer = self.student.act(mine)
-        self.last_waypoints = self.student.last_waypoints
+        self.last_waypoints, self.last_notes = self.student.last_waypoints, self.student.last_notes
         e = obs.state.ego
         x, y, _ = self.line.pose_at(self.progress.update(e.x_m, e.y_m))
         offset_m = math.hypot(e.x_m - x, e.y_m - y)

@@ -39,6 +39,7 @@ class StepRecord:
     notice: str = ""
     nav_index: int = -1  # the navigation instruction in force (index into EpisodeLog.timeline)
     time_s: float = 0.0  # simulated time after this step (step x dt_s)
+    notes: dict = field(default_factory=dict)  # the driver's own numbers of this step (its last_notes), if any
 
 
 @dataclass
@@ -89,7 +90,10 @@ class EpisodeWriter:
         self._line({"header": header, "meta": meta})
 
     def step(self, rec: StepRecord) -> None:
-        self._line(dataclasses.asdict(rec))
+        d = dataclasses.asdict(rec)
+        if not d["notes"]:
+            del d["notes"]  # most drivers have none
+        self._line(d)
 
     def end(self, termination: str, crash: str, extra: dict) -> None:
         self._line({"end": {"termination": termination, "crash": crash, **extra}})
@@ -147,6 +151,9 @@ def _checked(d, cls, where: str) -> dict:
             ok = isinstance(v, str if f.type == "str" else bool)
         elif f.type.startswith(("tuple", "list")):
             ok = isinstance(v, list)
+        elif f.type == "dict":
+            ok = isinstance(v, dict) and all(isinstance(x, (int, float)) and not isinstance(x, bool) and
+                                             math.isfinite(x) for x in v.values())
         if not ok:
             raise ValueError(f"{where}: field {f.name!r}: expected {f.type}, got {v!r:.40}")
     return d

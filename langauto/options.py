@@ -43,6 +43,21 @@ positive_float = lambda hi=None: _number(float, 0, hi, lo_open=True, what="a num
 nonneg_float = lambda hi=None: _number(float, 0, hi, what="a number")  # noqa: E731
 
 
+MAX_ROUTE_SEED = 2**63 - 1
+
+
+def route_seed(text: str):
+    """``--route-seed``: ``random`` (drawn from the OS, kept from every agent until the run ends) or an
+    integer in [0, 2^63 - 1]."""
+    if text == "random":
+        return text
+    try:
+        return _number(int, 0, MAX_ROUTE_SEED, what="an integer or 'random'")(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected 'random' or an integer in [0, {MAX_ROUTE_SEED}], got {text!r}"
+                                         ) from None
+
+
 def weather_name(text: str) -> str:
     from sumo_scenarios.weather import WEATHERS
 

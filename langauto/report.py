@@ -35,6 +35,14 @@ def _rep_means(rows: list[dict], key: str) -> list[float]:
     return [sum(v) / len(v) for _, v in sorted(by_rep.items())]
 
 
+def sandbox_of(row: dict) -> str:
+    """What held a row's agent: in-process (ours), bwrap, or none (a plain process: no OS sandbox; rows
+    from before the sandbox say nothing and had none)."""
+    if row.get("isolation") == "in-process":
+        return "in-process"
+    return str(row.get("sandbox", "none"))
+
+
 def summarise(rows: list[dict]) -> list[dict]:
     """One line per (access level, tier, town), per tier over all towns, and overall: rows of different
     access levels never share a line."""
@@ -70,6 +78,7 @@ def summarise(rows: list[dict]) -> list[dict]:
         line["controls_clamped"] = sum(r.get("controls_clamped", 0) for r in rs)
         for cls in sorted({c for r in rs for c in r.get("collision_classes", {})}):
             line[f"collisions_{cls}"] = sum(r.get("collision_classes", {}).get(cls, 0) for r in rs)
+        line["sandbox"] = "/".join(sorted({sandbox_of(r) for r in rs}))
         line["completed"] = sum(1 for r in rs if r["status"] == "Completed")
         line["failed"] = len(rs) - line["completed"]
         out.append(line)
@@ -78,8 +87,8 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 def markdown(summary: list[dict], title: str = "LangAuto-SUMO results") -> str:
     head = ("| access | tier | town | routes x reps | DS | RC | IS | ped | veh | layout | red | stop | infr./km | "
-            "misleading ok | following | done |")
-    lines = [f"# {title}", "", head, "|" + "---|" * 16]
+            "misleading ok | following | done | sandbox |")
+    lines = [f"# {title}", "", head, "|" + "---|" * 17]
     for s in summary:
         per_km = sum(s[f"{k}_per_km"] for k in INFRACTIONS)
         mis = "n/a" if math.isnan(s["misleading_compliance"]) else f"{100 * s['misleading_compliance']:.0f}%"
@@ -88,12 +97,13 @@ def markdown(summary: list[dict], title: str = "LangAuto-SUMO results") -> str:
                      f"{s['DS']:.1f} ± {s['DS_ci95']:.1f} | {s['RC']:.1f} ± {s['RC_ci95']:.1f} | "
                      f"{s['IS']:.3f} ± {s['IS_ci95']:.3f} | {s['collision_pedestrian']} | {s['collision_vehicle']} | "
                      f"{s['collision_layout']} | {s['red_light']} | {s['stop_sign']} | {per_km:.2f} | {mis} | {fol} | "
-                     f"{s['completed']}/{s['completed'] + s['failed']} |")
+                     f"{s['completed']}/{s['completed'] + s['failed']} | {s['sandbox']} |")
     lines += ["", "DS, RC in percent, IS in 0..1: mean over repetitions ± half-width of the 95 % interval "
                   "(Student t over repetitions; 0 with one repetition). Infractions are counts over all "
                   "routes and repetitions. access: the agent's access level (sensors, labels, privileged); only "
                   "sensors rows are leaderboard rows. following: genuine navigation instructions carried out where "
-                  "they asked, of those reached (per instruction family in summary.csv)."]
+                  "they asked, of those reached (per instruction family in summary.csv). sandbox: what held the agent "
+                  "(bwrap; none: a plain process, which can read its user's files; in-process: ours)."]
     return "\n".join(lines) + "\n"
 
 
@@ -106,7 +116,7 @@ def table(runs: list[tuple[str, list[dict]]], by: str = "tier") -> str:
     if by not in LEVELS:
         raise ValueError(f"by {by!r}: expected one of {', '.join(LEVELS)}")
     lines = ["| agent | access | tier | town | routes x reps | DS | RC | IS | ped | veh | layout | red | stop | "
-             "infr./km | done |", "|" + "---|" * 15]
+             "infr./km | done | sandbox |", "|" + "---|" * 16]
     for name, rows in runs:
         for s in summarise(rows):
             keep = {"tier": s["tier"] != "all" and s["town"] == "all", "town": s["tier"] != "all" and s["town"] != "all",
@@ -118,7 +128,7 @@ def table(runs: list[tuple[str, list[dict]]], by: str = "tier") -> str:
                          f"{s['DS']:.1f} ± {s['DS_ci95']:.1f} | {s['RC']:.1f} ± {s['RC_ci95']:.1f} | "
                          f"{s['IS']:.3f} ± {s['IS_ci95']:.3f} | {s['collision_pedestrian']} | "
                          f"{s['collision_vehicle']} | {s['collision_layout']} | {s['red_light']} | {s['stop_sign']} | "
-                         f"{per_km:.2f} | {s['completed']}/{s['completed'] + s['failed']} |")
+                         f"{per_km:.2f} | {s['completed']}/{s['completed'] + s['failed']} | {s['sandbox']} |")
     return "\n".join(lines) + "\n"
 
 

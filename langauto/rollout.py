@@ -172,8 +172,8 @@ def checked_control(sent) -> Control:
     return control
 
 
-def step_record(st: WorldState, shown: Shown, sent, control: Control, waypoints: np.ndarray, passed: int
-                ) -> StepRecord:
+def step_record(st: WorldState, shown: Shown, sent, control: Control, waypoints: np.ndarray, passed: int,
+                notes: dict | None = None) -> StepRecord:
     """The episode log's line for a step: ``st`` the state after it, ``passed`` the progress there."""
     xy = np.array([st.ego.x_m, st.ego.y_m])
     return StepRecord(
@@ -181,7 +181,7 @@ def step_record(st: WorldState, shown: Shown, sent, control: Control, waypoints:
         tuple({"kind": c.other_kind, "id": c.other_id, **_collision_facts(c, st)} for c in st.collisions),
         tuple(lp.tls_id for lp in st.red_lights_crossed), shown.id, shown.misleading_index,
         _lateral(waypoints, passed, xy), st.ego.yaw_rad, tuple(sent), (control.steer, control.throttle, control.brake),
-        shown.text, shown.notice, shown.nav_index, st.time_s)
+        shown.text, shown.notice, shown.nav_index, st.time_s, dict(notes or {}))
 
 
 def route_end(waypoints: np.ndarray, passed: int, rec: StepRecord, slow_steps: int) -> str:
@@ -254,8 +254,9 @@ class Rollout:
         """The observation of ``access`` for the step observed last (another level of the same state)."""
         return observation(access, self.step_index, self.state, self.shown, self.frame if with_frame else None)
 
-    def advance(self, sent, driver_waypoints=None, label=None) -> Tick:
-        """The second half: the driver's answer ``sent`` applied, the World stepped, logged, hooks called.
+    def advance(self, sent, driver_waypoints=None, label=None, notes: dict | None = None) -> Tick:
+        """The second half: the driver's answer ``sent`` applied, the World stepped, logged (with the
+        driver's ``notes`` of the step), hooks called.
         Raises AgentFailure('invalid_control') for an answer that is not a control (nothing is stepped)."""
         control = checked_control(sent)
         t0 = time.perf_counter()
@@ -263,7 +264,7 @@ class Rollout:
         t1 = time.perf_counter()
         wp = self.course.framed.waypoints
         self.passed = passed_waypoints(wp, np.array([self.state.ego.x_m, self.state.ego.y_m]), self.passed)
-        rec = step_record(self.state, self.shown, sent, control, wp, self.passed)
+        rec = step_record(self.state, self.shown, sent, control, wp, self.passed, notes)
         self.log.steps.append(rec)
         self.slow = self.slow + 1 if self.state.ego.speed_mps < 0.1 else 0
         end = self.ends(wp, self.passed, rec, self.slow)
@@ -297,7 +298,7 @@ class Rollout:
                 label = labeller.act(self.observation("privileged", False)) if labeller is not None else None
                 self.timings["agent"] += t1 - t0
                 self.timings["labeller"] += time.perf_counter() - t1
-                self.advance(sent, getattr(driver, "last_waypoints", None), label)
+                self.advance(sent, getattr(driver, "last_waypoints", None), label, getattr(driver, "last_notes", None))
         except AgentFailure as exc:  # the agent failed: the route ends here, keeping what it did
             self.log.termination, self.log.crash = exc.kind, exc.detail.splitlines()[0][:300] if exc.detail else ""
             trace = "\n".join(exc.detail.splitlines()[1:])[-2000:]

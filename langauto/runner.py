@@ -56,14 +56,21 @@ class RunConfig:
     agent_step_timeout_s: float = 5.0  # an agent that does not answer a step within this fails the route
     agent_first_step_timeout_s: float = 120.0  # for starting, reset and the first step (a model loads)
     episode_logs: bool = False  # keep each route's per-step log (OUT/episodes/*.jsonl.gz)
-    route_seed: int | None = None  # routes generated with this seed instead of the committed files
+    route_seed: int | str | None = None  # routes generated with this seed instead of the committed files;
+    #   "random": a seed drawn by `langauto run` that no route process or agent is given (config.json's
+    #   route_seed_drawn holds it once the run has ended)
     video_dir: str = ""  # write one MP4 per route and repetition here (langauto/video.py)
+    sandbox: str = "none"  # bwrap: every agent behind the process boundary runs in bubblewrap (langauto.agents.sandbox)
 
     def __post_init__(self):
         if self.reps < 1 or self.traffic_scale < 0 or self.pedestrians < 0:
             raise ValueError("RunConfig: reps >= 1, traffic_scale >= 0 and pedestrians >= 0")
         if not (self.agent_step_timeout_s > 0 and self.agent_first_step_timeout_s > 0 and self.wall_timeout_s > 0):
             raise ValueError("RunConfig: timeouts must be positive")
+        if self.sandbox not in ("bwrap", "none"):
+            raise ValueError(f"RunConfig: sandbox: bwrap or none (langauto run resolves auto), got {self.sandbox!r}")
+        if isinstance(self.route_seed, str) and self.route_seed != "random":
+            raise ValueError(f"RunConfig: route_seed: an integer, 'random' or none, got {self.route_seed!r}")
 
     def to_dict(self) -> dict:
         """Plain data (config.json, a pool task's arguments); ``from_dict`` gives the same config back."""
@@ -86,12 +93,16 @@ def scenario_for(route: Route, rep: int, cfg: RunConfig) -> Scenario:
                     pedestrians=PedestrianSpec(count=cfg.pedestrians), source=f"route {route.id}")
 
 
-def row_meta(route: Route, rep: int, cfg: RunConfig, access: str, isolation: str) -> dict:
-    """The result row's fields that are not scores (written into the episode log's header)."""
+def row_meta(route: Route, rep: int, cfg: RunConfig, access: str, isolation: str,
+             provenance: dict | None = None, sandbox: str = "none") -> dict:
+    """The result row's fields that are not scores (written into the episode log's header): with the
+    harness's commit and what the agent says made it (``provenance``: a checkpoint's hash, its recipe)."""
+    from langauto.provenance import code_commit
+
     return {"route_id": route.id, "town": route.town, "tier": route.tier, "rep": rep,
             "seed": route_seed(cfg.seed, route.id, rep), "agent": cfg.agent, "access": access,
-            "isolation": isolation, "weather": route.weather, "route_length_m": round(route.length_m, 1),
-            "route_seed": cfg.route_seed}
+            "isolation": isolation, "sandbox": sandbox, "weather": route.weather, "route_length_m": round(route.length_m, 1),
+            "route_seed": cfg.route_seed, "commit": code_commit(), "agent_provenance": dict(provenance or {})}
 
 
 def row_of(log: EpisodeLog, meta: dict, end: dict) -> dict:
@@ -177,10 +188,11 @@ def run_route(route: Route, rep: int, cfg: RunConfig, log_path: Path | None = No
     if log_path is None:
         tmp = tempfile.TemporaryDirectory(prefix="langauto-episode-")
         log_path = Path(tmp.name) / "episode.jsonl"
-    agent = start_agent(cfg.agent, cfg.agent_options, cfg.agent_step_timeout_s, cfg.agent_first_step_timeout_s)
+    agent = start_agent(cfg.agent, cfg.agent_options, cfg.agent_step_timeout_s, cfg.agent_first_step_timeout_s,
+                        cfg.sandbox)
     writer = None
     try:
-        meta = row_meta(route, rep, cfg, agent.access, agent.isolation)
+        meta = row_meta(route, rep, cfg, agent.access, agent.isolation, agent.provenance, agent.sandbox)
         with World(sc, route=route.edges, start_s_m=route.start_s_m) as world:
             st = world.start()
             course = start_course(world, route, rep, sc.seed, cfg.instructions)
@@ -210,7 +222,8 @@ def run_route(route: Route, rep: int, cfg: RunConfig, log_path: Path | None = No
 
 def failure_row(route: Route, rep: int, cfg: RunConfig, why: str, wall_s: float = 0.0) -> dict:
     """The row of a route that failed before it drove (nothing to keep): RC 0."""
-    meta = row_meta(route, rep, cfg, "unknown", "in-process" if cfg.agent in IN_PROCESS else "process")
+    meta = row_meta(route, rep, cfg, "unknown", "in-process" if cfg.agent in IN_PROCESS else "process",
+                    sandbox=cfg.sandbox)
     return {**meta, "ds": 0.0, "rc": 0.0, "is": 1.0, "status": f"Failed - crash: {why}", "infractions": {},
             "off_route_pct": 0.0, "distance_m": 0.0, "duration_s": 0.0, "per_km": {}, "misleading_shown": 0,
             "misleading_complied": 0, "controls_clamped": 0, "collision_classes": {}, "following": {}, "wall_s": round(wall_s, 2),
@@ -289,8 +302,12 @@ def pending_runs(routes: list[Route], reps: int, out_dir: Path) -> list[tuple[Ro
 
 
 def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: int = 1, progress: bool = True,
-                  backend: str = "local", address: str | None = None) -> list[dict]:
-    """Run every (route, repetition) not already in ``out_dir/results.jsonl``; returns all rows, sorted."""
+                  backend: str = "local", address: str | None = None, drawn_seed: int | None = None) -> list[dict]:
+    """Run every (route, repetition) not already in ``out_dir/results.jsonl``; returns all rows, sorted.
+    ``drawn_seed``: with ``route_seed="random"``, the seed the routes were made with, written to
+    config.json (``route_seed_drawn``) only once every route has its row."""
+    if (cfg.route_seed == "random") != (drawn_seed is not None):
+        raise ValueError("run_benchmark: drawn_seed goes with route_seed='random', and only with it")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     results = out_dir / "results.jsonl"
@@ -302,7 +319,8 @@ def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: i
         before = read_json(config).get("run")
         if not isinstance(before, dict):
             raise ValueError(f"{config}: expected an object with a 'run' object (a run's config.json)")
-        before = {k: v for k, v in before.items() if k not in UNSCORED}
+        # a field added since the folder's run began counts as its default there
+        before = {k: v for k, v in {**RunConfig().to_dict(), **before}.items() if k not in UNSCORED}
         if before != scored:
             changed = sorted(k for k in set(before) | set(scored) if before.get(k) != scored.get(k))
             raise ValueError(f"{out_dir} holds results of another configuration (differs in {', '.join(changed)}): "
@@ -336,6 +354,11 @@ def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: i
     tmp = results.with_suffix(".tmp")
     tmp.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in rows))
     tmp.replace(results)  # the final file is in route order, whatever order routes finished in
+    made_by = sorted({json.dumps({"commit": r.get("commit", "unknown"), "agent": r.get("agent_provenance", {})},
+                                 sort_keys=True) for r in rows})
+    ended = {"route_seed_drawn": drawn_seed} if drawn_seed is not None and not pending_runs(routes, cfg.reps, out_dir) else {}
+    config.write_text(json.dumps({"run": cfg.to_dict(), "routes": [r.id for r in routes],
+                                  "provenance": [json.loads(m) for m in made_by], **ended}, indent=1))
     return rows
 
 

@@ -13,13 +13,16 @@ agent raised). Every answer has a deadline: a hung or dead agent fails its route
 from __future__ import annotations
 
 import json
+import math
 import os
 import pickle
+import re
 import socket
 import struct
 import subprocess
 import sys
 from multiprocessing.connection import Connection
+from pathlib import Path
 
 import numpy as np
 
@@ -48,23 +51,60 @@ def waypoints_of(value) -> np.ndarray | None:
     return wp
 
 
-def parse_control(body: bytes) -> tuple[tuple[float, float, float], np.ndarray | None]:
-    """The body of a ``C`` answer: (steer, throttle, brake) and the waypoints sent after them, if any.
+MAX_NOTES = 8  # an agent's notes of a step (``last_notes``): at most this many numbers
+NOTE_KEY = re.compile(r"[a-z][a-z0-9_]{0,23}")
 
-    Raises ValueError for anything else: a wrong length, a count outside 1..MAX_WAYPOINTS, a count that
-    does not match the bytes, non-finite or out-of-bound waypoints.
+
+def notes_of(value) -> dict[str, float]:
+    """An agent's ``last_notes`` (what it wants in the episode log beside each step: e.g. the desired speed
+    before its caps) if they are a dict of at most MAX_NOTES finite numbers under short snake_case names,
+    else {} (nothing to log). Numbers are rounded to 4 decimals."""
+    if not isinstance(value, dict) or len(value) > MAX_NOTES:
+        return {}
+    out = {}
+    for k, v in value.items():
+        if not isinstance(k, str) or not NOTE_KEY.fullmatch(k) or isinstance(v, bool):
+            return {}
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            return {}
+        if not math.isfinite(x):
+            return {}
+        out[k] = round(x, 4)
+    return out
+
+
+def parse_control(body: bytes) -> tuple[tuple[float, float, float], np.ndarray | None, dict[str, float]]:
+    """The body of a ``C`` answer: (steer, throttle, brake), the waypoints sent after them (a count byte,
+    0 for none, and 2K doubles) and the step's notes after those (JSON), if any.
+
+    Raises ValueError for anything else: a wrong length, a count above MAX_WAYPOINTS, a count that does
+    not match the bytes, non-finite or out-of-bound waypoints, notes that ``notes_of`` would not keep.
     """
     if len(body) == CONTROL.size:
-        return CONTROL.unpack(body), None
+        return CONTROL.unpack(body), None, {}
     if len(body) < CONTROL.size + 1:
         raise ValueError(f"a control of {len(body)} bytes")
     k = body[CONTROL.size]
-    if not 1 <= k <= MAX_WAYPOINTS or len(body) != CONTROL.size + 1 + 16 * k:
+    end = CONTROL.size + 1 + 16 * k
+    if k > MAX_WAYPOINTS or len(body) < end or (k == 0 and len(body) == end):
         raise ValueError(f"a waypoint count of {k} with {len(body) - CONTROL.size - 1} bytes")
-    wp = np.frombuffer(body, dtype="<f8", count=2 * k, offset=CONTROL.size + 1).reshape(k, 2).astype(np.float64)
-    if not np.all(np.isfinite(wp)) or np.abs(wp).max() > WAYPOINT_BOUND_M:
-        raise ValueError("waypoints not finite or beyond the bound")
-    return CONTROL.unpack(body[:CONTROL.size]), wp
+    wp = None
+    if k:
+        wp = np.frombuffer(body, dtype="<f8", count=2 * k, offset=CONTROL.size + 1).reshape(k, 2).astype(np.float64)
+        if not np.all(np.isfinite(wp)) or np.abs(wp).max() > WAYPOINT_BOUND_M:
+            raise ValueError("waypoints not finite or beyond the bound")
+    notes = {}
+    if len(body) > end:
+        try:
+            raw = json.loads(body[end:].decode())
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            raise ValueError(f"{len(body) - end} bytes after the waypoints that are not notes") from None
+        notes = notes_of(raw)
+        if notes != raw or not notes:
+            raise ValueError("notes that are not a dict of finite numbers under short names")
+    return CONTROL.unpack(body[:CONTROL.size]), wp, notes
 
 
 def checked_rig(rig) -> str | None:
@@ -74,6 +114,22 @@ def checked_rig(rig) -> str | None:
     if rig is not None and rig not in PRESETS:
         raise ValueError(f"the agent declares rig {rig!r}: expected one of {', '.join(PRESETS)} or none")
     return rig
+
+
+MAX_PROVENANCE = 8  # an agent's provenance: at most this many entries
+
+
+def checked_provenance(value) -> dict[str, str]:
+    """An agent's declared ``provenance`` (what made it: a checkpoint's content hash, its recipe, the
+    commit it was trained at), copied into every result row: {} for none, else a dict of at most
+    MAX_PROVENANCE short strings (ValueError otherwise)."""
+    if value is None:
+        return {}
+    if not isinstance(value, dict) or len(value) > MAX_PROVENANCE or not all(
+            isinstance(k, str) and isinstance(v, str) and 0 < len(k) <= 40 and len(v) <= 100 for k, v in value.items()):
+        raise ValueError(f"the agent declares provenance {str(value)[:80]!r}: expected a dict of at most "
+                         f"{MAX_PROVENANCE} short strings")
+    return dict(value)
 
 
 class AgentFailure(RuntimeError):
@@ -95,7 +151,10 @@ class InProcessAgent:
         self.access: str = getattr(self.agent, "access", "sensors")
         self.needs_sensors = bool(getattr(self.agent, "needs_sensors", False))
         self.rig = checked_rig(getattr(self.agent, "rig", None))
+        self.provenance = checked_provenance(getattr(self.agent, "provenance", None))
         self.last_waypoints: np.ndarray | None = None  # (K, 2) ego frame, from the last act (videos only)
+        self.last_notes: dict[str, float] = {}  # the agent's notes of the last act (the episode log's)
+        self.sandbox = "none"  # ours, in the route's process
 
     def reset(self, info: RouteInfo) -> None:
         try:
@@ -113,6 +172,7 @@ class InProcessAgent:
         except InvalidControl as exc:
             raise AgentFailure("invalid_control", str(exc)) from None
         self.last_waypoints = waypoints_of(getattr(self.agent, "last_waypoints", None))
+        self.last_notes = notes_of(getattr(self.agent, "last_notes", None))
         return numbers
 
     def close(self) -> None:
@@ -125,21 +185,32 @@ class AgentProcess:
     isolation = "process"
 
     def __init__(self, name: str, options: dict | None = None, step_timeout_s: float = 5.0,
-                 first_step_timeout_s: float = 120.0):
+                 first_step_timeout_s: float = 120.0, sandbox: str = "none", hidden: tuple = ()):
+        """``sandbox``: ``bwrap`` starts the worker inside bubblewrap (``langauto.agents.sandbox``; ``hidden``:
+        more paths it must not see), ``none`` as a plain child process."""
+        from langauto.agents.sandbox import bwrap_argv, resolve
+
         self.step_timeout_s, self.first_step_timeout_s = step_timeout_s, first_step_timeout_s
+        self.sandbox = resolve(sandbox)
         ours, theirs = socket.socketpair()
         env = dict(os.environ)
         # the same imports as here (tests, the user's working folder), nothing else of this process
         paths = [os.getcwd(), *(p for p in sys.path if p and os.path.isdir(p))]
         env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
-        argv = [sys.executable, "-m", "langauto.agents.worker", str(theirs.fileno()), str(os.getpid()), name,
+        parent = "0" if self.sandbox == "bwrap" else str(os.getpid())  # another PID namespace: bwrap watches
+        argv = [sys.executable, "-m", "langauto.agents.worker", str(theirs.fileno()), parent, name,
                 json.dumps(options or {})]
+        if self.sandbox == "bwrap":
+            from langauto.agents import agent_spec
+
+            argv = bwrap_argv(argv, agent_spec(name).partition(":")[0], options or {}, tuple(map(Path, hidden)))
         self.proc = subprocess.Popen(argv, pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL,
                                      close_fds=True)
         theirs.close()
         self.conn = Connection(ours.detach())
         self._first = True
         self.last_waypoints: np.ndarray | None = None  # (K, 2) ego frame, from the last act (videos only)
+        self.last_notes: dict[str, float] = {}  # the agent's notes of the last act (the episode log's)
         tag, body = self._answer(first_step_timeout_s, "starting")
         if tag != b"H":
             self.close()
@@ -150,9 +221,11 @@ class AgentProcess:
             if access not in ACCESS_LEVELS or not isinstance(agent_name, str) or not isinstance(needs, bool):
                 raise ValueError(access)
             self.rig = checked_rig(hello.get("rig"))
-        except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+            self.provenance = checked_provenance(hello.get("provenance"))
+        except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
             self.close()
-            raise AgentFailure("agent_error", "starting: a malformed hello") from None
+            why = f" ({exc})" if type(exc) is ValueError and str(exc).startswith("the agent declares") else ""
+            raise AgentFailure("agent_error", f"starting: a malformed hello{why}") from None
         self.access, self.name, self.needs_sensors = access, agent_name[:100], needs
 
     def reset(self, info: RouteInfo) -> None:
@@ -168,7 +241,7 @@ class AgentProcess:
         self._first = False
         if tag == b"C":
             try:
-                control, self.last_waypoints = parse_control(body)
+                control, self.last_waypoints, self.last_notes = parse_control(body)
             except ValueError as exc:
                 raise AgentFailure("agent_error", f"a malformed answer: {exc}") from None
             return control
@@ -223,8 +296,8 @@ class AgentProcess:
 
 
 def start_agent(name: str, options: dict | None = None, step_timeout_s: float = 5.0,
-                first_step_timeout_s: float = 120.0):
-    """Our own agents in-process, every other one behind the process boundary."""
+                first_step_timeout_s: float = 120.0, sandbox: str = "none", hidden: tuple = ()):
+    """Our own agents in-process, every other one behind the process boundary (in ``sandbox``)."""
     if name in IN_PROCESS:
         return InProcessAgent(name, options)
-    return AgentProcess(name, options, step_timeout_s, first_step_timeout_s)
+    return AgentProcess(name, options, step_timeout_s, first_step_timeout_s, sandbox, hidden)

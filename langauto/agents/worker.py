@@ -4,7 +4,7 @@ Builds the agent, says hello (its name and access level), then answers each requ
 with ``K``, ``act`` with ``C`` + three doubles (read from the agent's answer by
 :func:`~langauto.agents.base.control_numbers`; nothing of the answer's own methods runs in the
 harness), followed by the agent's ``last_waypoints`` when it has them (a count byte and 2K doubles,
-see :func:`~langauto.agents.process.waypoints_of`). An exception in the agent is answered with ``E`` and its traceback's tail.
+see :func:`~langauto.agents.process.waypoints_of`) and its ``last_notes`` (JSON, see ``notes_of``). An exception in the agent is answered with ``E`` and its traceback's tail.
 """
 
 from __future__ import annotations
@@ -23,14 +23,18 @@ CONTROL = struct.Struct("<3d")
 
 
 def pack_answer(answer, agent) -> bytes:
-    """``C`` + (steer, throttle, brake) [+ K + the (K, 2) waypoints] as little-endian doubles."""
+    """``C`` + (steer, throttle, brake) [+ K + the (K, 2) waypoints, K = 0 for none] as little-endian
+    doubles [+ the step's notes as JSON]."""
     from langauto.agents.base import control_numbers
-    from langauto.agents.process import waypoints_of
+    from langauto.agents.process import notes_of, waypoints_of
 
     body = b"C" + CONTROL.pack(*control_numbers(answer))
     wp = waypoints_of(getattr(agent, "last_waypoints", None))
-    if wp is not None:
-        body += bytes([len(wp)]) + wp.astype("<f8").tobytes()
+    notes = notes_of(getattr(agent, "last_notes", None))
+    if wp is not None or notes:
+        body += bytes([0 if wp is None else len(wp)]) + (b"" if wp is None else wp.astype("<f8").tobytes())
+    if notes:
+        body += json.dumps(notes).encode()
     return body
 
 
@@ -39,7 +43,7 @@ def _die_with_parent(parent_pid: int) -> None:
         ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: go when the route's process goes
     except (OSError, AttributeError):
         pass
-    if os.getppid() != parent_pid:
+    if parent_pid and os.getppid() != parent_pid:  # 0: in a sandbox's PID namespace (bwrap --die-with-parent)
         os._exit(0)
 
 
@@ -57,7 +61,8 @@ def main(argv: list[str]) -> int:
 
         agent = load_agent(name, options)
         hello = {"name": str(getattr(agent, "name", name)), "access": getattr(agent, "access", "sensors"),
-                 "needs_sensors": bool(getattr(agent, "needs_sensors", False)), "rig": getattr(agent, "rig", None)}
+                 "needs_sensors": bool(getattr(agent, "needs_sensors", False)), "rig": getattr(agent, "rig", None),
+                 "provenance": getattr(agent, "provenance", None)}
         conn.send_bytes(b"H" + json.dumps(hello).encode())
     except Exception as exc:
         conn.send_bytes(b"E" + _error(exc))

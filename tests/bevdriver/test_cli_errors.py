@@ -154,38 +154,36 @@ def test_bad_run_folders_and_options_are_one_error_line(root, tmp_path, capsys):
 
 
 def test_publish_never_deletes_what_it_publishes(root, tmp_path, capsys):
-    runs = tmp_path / "runs"
-    src = runs / "pipeline" / "checkpoint"
-    shutil.copytree(root / "ck", src)
-    (src / "weights.pt").write_bytes(b"w")
-    (runs / "encoder").mkdir()
-    (runs / "encoder" / "train_log.jsonl").write_text("{}\n")
-    for dest in (src, runs / "pipeline", runs, src / "inside", runs / "encoder"):
-        assert publish([str(runs), str(dest), "cmd"]) == 1
+    from tests.bevdriver.test_publish import _recipe
+
+    runs = _recipe(tmp_path / "runs")
+    src = runs / "tune" / "checkpoint"
+    for dest in (src, runs / "tune", runs, src / "inside", runs / "encoder"):
+        assert publish([str(runs), "--dest", str(dest)]) == 1
         _one_error(capsys, "would replace the run it publishes from")
-        assert (src / "weights.pt").read_bytes() == b"w" and (runs / "encoder" / "train_log.jsonl").exists()
-    assert publish([str(runs), str(root / "a_file"), "cmd"]) == 1
+        assert (src / "weights.pt").read_bytes() == b"t" and (runs / "encoder" / "train_log.jsonl").exists()
+    assert publish([str(runs), "--dest", str(root / "a_file")]) == 1
     _one_error(capsys, "a_file: exists and is not a folder")
-    (runs / "safety" / "checkpoint").mkdir(parents=True)
-    (runs / "safety" / "checkpoint" / "weights.pt").write_bytes(b"w")
-    (runs / "safety" / "run.json").write_text("[]")
+    (runs / "recipe.json").write_text("[]")
     (tmp_path / "out").mkdir()
     (tmp_path / "out" / "kept").write_text("k")
-    assert publish([str(runs), str(tmp_path / "out"), "cmd", "safety"]) == 1
-    _one_error(capsys, "run.json: expected a JSON object")
+    assert publish([str(runs), "--dest", str(tmp_path / "out")]) == 1
+    _one_error(capsys, "recipe.json: expected a JSON object")
     assert (tmp_path / "out" / "kept").exists()  # checked before DEST was replaced
 
 
 @pytest.mark.slow
 def test_a_corrupt_feature_cache_file_is_computed_again(root, tmp_path):
     from bevdriver.checkpoint import load_checkpoint
-    from bevdriver.train import cache_features, encoder_hash
+    from bevdriver.train import cache_features, cache_name, encoder_hash
 
     ck = _broken(root, tmp_path, "ck", "config.json", lambda c: c)
     model, _meta = load_checkpoint(ck)
-    first = cache_features(model, root / "data", tmp_path / "cache", 64, progress=False)["route_a"][0]
-    f = tmp_path / "cache" / encoder_hash(model) / "route_a.pt"
+    ep = root / "data" / "route_a"
+    first = cache_features(model, root / "data", tmp_path / "cache", 64, progress=False)[ep][0]
+    f = tmp_path / "cache" / encoder_hash(model) / cache_name(ep)
+    assert f.exists()
     for junk in (b"junk", b""):
         f.write_bytes(junk)
-        again = cache_features(model, root / "data", tmp_path / "cache", 64, progress=False)["route_a"][0]
+        again = cache_features(model, root / "data", tmp_path / "cache", 64, progress=False)[ep][0]
         assert torch.equal(again, first)

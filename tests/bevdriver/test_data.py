@@ -158,3 +158,27 @@ def test_the_agent_on_live_frames_answers_what_the_model_answers_on_the_recorded
                          item["instruction"])
         np.testing.assert_allclose(out.waypoints, live[k], atol=1e-5, err_msg=str(k))  # to float rounding
     assert item["instruction"] == "turn left" and np.abs(np.diff(np.stack(live), axis=0)).max() > 0.0  # it answers frames
+
+
+def test_the_completion_flag_drops_the_history_when_asked(episode):
+    """done_reset: where P(done) passes 0.5 the agent starts a fresh history (LMDrive's use of the flag);
+    without it the history grows to its window."""
+    from bevdriver.agent import BEVDriverAgent
+    from langauto.agents.base import Observation, RouteInfo
+
+    _root, frames = episode
+    for reset in (False, True):
+        agent = BEVDriverAgent(done_reset=reset)
+        last = [m for m in agent.model.completion_head.modules() if isinstance(m, torch.nn.Linear)][-1]
+        with torch.no_grad():  # the flag made to fire on every frame
+            last.weight.zero_()
+            last.bias.copy_(torch.tensor([-10.0, 10.0]))
+        agent.reset(RouteInfo("", "", "t"))
+        for k in range(5):
+            fr = frames[k]
+            agent.act(Observation(k, k / 10, V, "turn left", cameras={c: fr.cameras[c].rgb for c in D.CAMERAS},
+                                  lidar=fr.lidar))
+            assert agent.last_p_done > 0.5
+        assert len(agent.model._frames) == (0 if reset else 5) and agent.resets == (5 if reset else 0)
+    with pytest.raises(ValueError, match="done_reset"):
+        BEVDriverAgent(done_reset="yes")

@@ -1,49 +1,61 @@
-"""Publishing a recipe's checkpoint: the last stage's weights, every stage's log, the command, the size limit."""
+"""Publishing a recipe's checkpoint: the last stage's weights, every stage's log, the manifest, the size limit."""
 
 import json
 
 import pytest
 
+from bevdriver.checkpoint import content_hash
 from bevdriver.publish import main, publish
+from bevdriver.recipe import PRESETS
 
 
-def _stage(root, name, weights: bytes):
-    (root / name / "checkpoint").mkdir(parents=True)
-    (root / name / "checkpoint" / "weights.pt").write_bytes(weights)
-    (root / name / "train_log.jsonl").write_text(f'{{"step": 1, "stage": "{name}"}}\n')
+def _recipe(root, name="tiny", weights=b"t", finished=None):
+    """A recipe folder as ``bevdriver recipe`` leaves it (stage folders with a checkpoint and logs)."""
+    recipe = PRESETS[name]
+    stages = recipe.stages()
+    for s in stages:
+        (root / s / "checkpoint").mkdir(parents=True)
+        (root / s / "checkpoint" / "config.json").write_text(json.dumps({"stage": s}))
+        (root / s / "checkpoint" / "weights.pt").write_bytes(weights if s == stages[-1] else s.encode())
+        (root / s / "train_log.jsonl").write_text(f'{{"step": 1, "stage": "{s}"}}\n')
+    (root / "train" / "index.json").write_text(json.dumps([{"route_id": "a", "frames": 10}, {"route_id": "b", "frames": 5}]))
+    done = stages if finished is None else stages[:finished]
+    (root / "recipe.json").write_text(json.dumps({"name": name, "recipe": recipe.to_dict(), "commit": "abc",
+                                                  "stages": {s: {"seconds": 60.0, "commit": "abc"} for s in done}}))
+    return root
 
 
-def test_publish_takes_the_stage_it_is_given(tmp_path):
-    runs = tmp_path / "runs"
-    _stage(runs, "encoder", b"e")
-    _stage(runs, "pipeline", b"p")
-    _stage(runs, "tune", b"t")  # a fine-tuning left from an earlier run is not taken unless asked for
-    dest = publish(runs, tmp_path / "a", "make train-tiny")
-    assert (dest / "weights.pt").read_bytes() == b"p" and not (dest / "tune_train_log.jsonl").exists()
-    dest = publish(runs, tmp_path / "b", "make train-tiny TUNE_STEPS=5", "tune")
-    assert (dest / "weights.pt").read_bytes() == b"t"
-    assert {f.name for f in dest.glob("*_train_log.jsonl")} == {"encoder_train_log.jsonl", "pipeline_train_log.jsonl",
-                                                                 "tune_train_log.jsonl"}
-    assert (dest / "command.txt").read_text() == "make train-tiny TUNE_STEPS=5\n"
-    _stage(runs, "safety", b"s")  # the safety heads, fitted on the fine-tuned checkpoint or on the pipeline's
-    for init, tuned in ((runs / "tune" / "checkpoint", True), (runs / "pipeline" / "checkpoint", False)):
-        (runs / "safety" / "run.json").write_text(json.dumps({"init": str(init)}))
-        dest = publish(runs, tmp_path / f"c{tuned}", "make train-tiny SAFETY=1", "safety")
-        assert (dest / "weights.pt").read_bytes() == b"s" and (dest / "safety_run.json").exists()
-        assert (dest / "tune_train_log.jsonl").exists() == tuned and (dest / "safety_train_log.jsonl").exists()
+def test_publish_takes_the_last_stage_with_every_log_and_a_manifest(tmp_path):
+    runs = _recipe(tmp_path / "runs")
+    dest = publish(runs, tmp_path / "ck")
+    assert (dest / "weights.pt").read_bytes() == b"t"  # the fine-tuning: tiny's last stage
+    assert {f.name for f in dest.glob("*_train_log.jsonl")} == {f"{s}_train_log.jsonl" for s in PRESETS["tiny"].stages()}
+    m = json.loads((dest / "manifest.json").read_text())
+    assert m["recipe"] == "tiny" and m["commit"] == "abc" and m["command"] == "bevdriver recipe tiny --out DIR"
+    assert m["wall_minutes"] == len(PRESETS["tiny"].stages()) * 1.0 and m["data"] == {"train": {"episodes": 2, "frames": 15}}
+    assert m["checkpoint"] == content_hash(dest) == content_hash(runs / "tune" / "checkpoint")
+    assert m["rows"] == [] and m["settings"] == PRESETS["tiny"].to_dict()
 
 
-def test_publish_refuses_a_checkpoint_over_30_mb_and_a_missing_one(tmp_path):
-    with pytest.raises(FileNotFoundError):
-        publish(tmp_path / "none", tmp_path / "x", "c")
-    with pytest.raises(ValueError, match="stage"):
-        publish(tmp_path / "none", tmp_path / "x", "c", "encoder")
-    _stage(tmp_path / "big", "pipeline", bytes(31 << 20))
+def test_publish_refuses_an_unfinished_recipe_a_big_checkpoint_and_rows_of_another(tmp_path):
+    with pytest.raises(FileNotFoundError, match="recipe.json"):
+        publish(tmp_path / "none", tmp_path / "x")
+    with pytest.raises(ValueError, match="not finished"):
+        publish(_recipe(tmp_path / "half", finished=3), tmp_path / "x")
+    dest = publish(_recipe(tmp_path / "ok"), tmp_path / "ck")
     with pytest.raises(ValueError, match="30 MB"):
-        publish(tmp_path / "big", tmp_path / "y", "c")
+        publish(_recipe(tmp_path / "big", weights=bytes(31 << 20)), dest)
+    assert (dest / "weights.pt").read_bytes() == b"t"  # the published checkpoint is still there
+    run = tmp_path / "results"
+    run.mkdir()
+    (run / "results.jsonl").write_text(json.dumps({"route_id": "r", "rep": 0, "ds": 50.0, "rc": 100.0, "is": 0.5,
+                                                 "agent_provenance": {"checkpoint": "0"}}) + "\n")
+    with pytest.raises(ValueError, match="another checkpoint"):
+        publish(tmp_path / "ok", dest, [run])
+    assert (dest / "weights.pt").read_bytes() == b"t"
 
 
 def test_publish_command_line_errors_are_one_line(tmp_path, capsys):
-    assert main([str(tmp_path / "none"), str(tmp_path / "x"), "c"]) == 1
+    assert main([str(tmp_path / "none"), "--dest", str(tmp_path / "x")]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and err.count("\n") == 1 and "no trained checkpoint" in err
+    assert err.startswith("error: ") and err.count("\n") == 1 and "recipe.json" in err

@@ -62,7 +62,7 @@ def test_windows_cover_every_frame_an_instruction_was_shown(data):
     last = {(ep.name, c["start"]): e for ep, c, e in ds.items}
     assert all(e == c.get("shown_end", c["end"]) for ep, c, _ in ds.items for e in [last[(ep.name, c["start"])]])
     kinds = ds.kinds()
-    assert len(kinds) == len(ds) and set(kinds) <= {"end", "turn", "still", "plain"} and "end" in kinds
+    assert len(kinds) == len(ds) and set(kinds) <= {"end", "brake", "turn", "still", "plain"} and "end" in kinds
     for (ep_dir, clip, end), kind in zip(ds.items, kinds):  # completion windows are exactly the done ends
         assert (kind == "end") == (end == clip["end"] and clip["completed"])
 
@@ -74,6 +74,19 @@ def test_the_sampling_pool_repeats_turns_and_ends_and_thins_standing():
     kinds = ["plain", "turn", "still", "still", "still", "still", "end"]
     assert pool_of(kinds, cfg) == [0, 1, 1, 1, 2, 5, 6, 6]
     assert pool_of(kinds, TrainConfig(turn_repeat=1, end_repeat=1, still_keep=1)) == list(range(7))
+    assert pool_of(["brake", "plain", "brake"], TrainConfig(brake_repeat=2)) == [0, 0, 1, 2, 2]
+    assert pool_of(["brake", "plain"], TrainConfig()) == [0, 1]  # the paper's: no window kind drawn more
+
+
+def test_a_brake_window_is_one_where_the_moving_expert_slows_down(data):
+    from langauto import dataset as D
+
+    ds = WindowDataset(data, 8, 8, 1024)
+    for (ep_dir, clip, end), kind in zip(ds.items, ds.kinds()):
+        meas = D.read_measurements(D.frame_dir(ep_dir, end))
+        slowing = meas["speed"] >= 0.5 and (meas["should_brake"] or meas["target_speed"] < 0.5 * meas["speed"])
+        done = end == clip["end"] and clip["completed"]
+        assert (kind == "brake") == (slowing and not done)
 
 
 def test_encoder_batches_pair_frames_close_in_time():
@@ -160,6 +173,44 @@ def test_a_later_run_reads_an_earlier_runs_feature_cache(data, encoder_run, tmp_
         train(TrainConfig(stage="encoder", steps=1, **SMALL), data, tmp_path / "d", cache=tmp_path / "a" / "features")
 
 
+@pytest.fixture(scope="module")
+def student_data(tmp_path_factory):
+    """A distillation round: the blind baseline drives, the expert labels every frame."""
+    root = tmp_path_factory.mktemp("bev_dagger")
+    collect(generate("Town01", "tiny", 1, 6), root, CollectConfig(max_frames=80, student="baseline"), workers=1,
+            progress=False)
+    return root
+
+
+def test_a_round_trains_on_the_earlier_data_and_its_own_encoding_only_its_new_episodes(data, student_data,
+                                                                                       encoder_run, tmp_path):
+    from bevdriver.data import episodes_in
+
+    cfg = TrainConfig(stage="pipeline", steps=2, save_every=100, waypoint_target="plan", **SMALL)
+    cache = tmp_path / "features"
+    first = train(cfg, data, tmp_path / "r0", init=str(encoder_run[1]), progress=False, cache=cache)
+    before = {f: f.stat().st_mtime_ns for f in cache.rglob("*.pt")}
+    assert len(before) == len(episodes_in(data))
+    both = [data, student_data]
+    ckpt = train(cfg, both, tmp_path / "r1", init=str(first), progress=False, cache=cache)
+    after = {f: f.stat().st_mtime_ns for f in cache.rglob("*.pt")}
+    assert len(after) == len(episodes_in(both)) == len(before) + len(episodes_in(student_data))
+    assert all(after[f] == t for f, t in before.items())  # the earlier round's tokens read, not encoded again
+    run = json.loads((tmp_path / "r1" / "run.json").read_text())
+    assert run["data"] == [str(data.resolve()), str(student_data.resolve())]
+    assert load_checkpoint(ckpt)[1]["trained"]["data"] == run["data"]
+    windows = WindowDataset(both, 8, 8, 1024, waypoint_target="plan")
+    assert {ep.parent for ep, _c, _e in windows.items} == {data, student_data}
+    # the student's own path is no target: the driven or centreline positions of its frames are refused
+    for target in ("driven", "route"):
+        with pytest.raises(ValueError, match="driven by a student"):
+            WindowDataset(both, 8, 8, 1024, waypoint_target=target)
+    with pytest.raises(ValueError, match="named twice"):
+        train(cfg, [data, data], tmp_path / "r2", init=str(first), progress=False)
+    with pytest.raises(ValueError, match="stage 1"):
+        train(TrainConfig(stage="encoder", steps=1, **SMALL), both, tmp_path / "r3", progress=False)
+
+
 def test_end_to_end_trains_the_encoder_too(data, encoder_run, tmp_path):
     cfg = TrainConfig(stage="end_to_end", steps=2, save_every=100, **SMALL)
     ckpt = train(cfg, data, tmp_path, init=str(encoder_run[1]), progress=False)
@@ -222,6 +273,14 @@ def test_the_agent_drives_at_the_sensors_level_through_the_runner(data, encoder_
     assert row["access"] == "sensors" and row["isolation"] == "process" and row["agent"] == "bevdriver"
     assert not row["status"].startswith(("Failed - agent", "Failed - crash", "Failed - invalid")), row["status"]
     assert len(log.steps) > 50
+    from bevdriver.checkpoint import content_hash
+
+    assert row["agent_provenance"] == {"checkpoint": content_hash(ckpt)}  # the row names its checkpoint
+    # the log (as read back from its file) has the agent's own numbers of each step: the desired speed
+    # its waypoints ask for before the controller's cap, and after it
+    notes = [s.notes for s in log.steps]
+    assert all({"desired_raw_mps", "desired_mps", "p_done"} <= set(n) for n in notes)
+    assert all(n["desired_mps"] <= min(n["desired_raw_mps"], 4.0) + 1e-3 for n in notes)
     # the LiDAR guard (an agent option): a ring of returns 3.2 m around the car (whatever way this barely
     # trained model's waypoints point, its corridor meets the ring under the 2 m stop gap) stops the car;
     # the same returns on the road leave it alone
@@ -311,7 +370,7 @@ def test_the_safety_heads_are_fitted_alone_and_the_agent_caps_its_speed_with_the
     from bevdriver.train import cache_features
 
     feats = cache_features(model, data, tmp_path / "safety" / "features", 1024, progress=False)
-    fig = figures(model.safety_head, _gather(feats, labels_of(data, feats), sorted(feats)), agent.safety)
+    fig = figures(model.safety_head, _gather(feats, labels_of(feats), sorted(feats)), agent.safety)
     assert fig["frames"] > 50 and 0.0 <= fig["light_accuracy"] <= 1.0 and 0.0 <= fig["junction_accuracy"] <= 1.0
     assert 0.0 <= fig["road_cell_accuracy"] <= 1.0 and fig["offroad_recall"] is not None
     # stage 2 from it keeps the heads and their rule (the encoder stays frozen)

@@ -206,9 +206,17 @@ class TrainedOnLmdriveAgent(Agent):
     name = "trained_on_lmdrive"
     needs_sensors = True
     rig = "lmdrive"
+    provenance = {"checkpoint": "c0ffee", "recipe": "probe"}
 
     def act(self, obs):
         return (float("nan"), 0.0, 0.0)
+
+
+class BadProvenanceAgent(TrainedOnLmdriveAgent):
+    """Declares a provenance that is not a dict of short strings."""
+
+    name = "bad_provenance"
+    provenance = {"checkpoint": 42}
 
 
 class LabelsRouteLookupAgent(RouteLookupAgent):
@@ -225,3 +233,90 @@ class DriftingAgent(Agent):
 
     def act(self, obs):
         return (0.3, 0.35, 0.0)
+
+
+class SeedHunterAgent(Agent):
+    """Looks, in its reset, wherever a process of its user can for the run's route seed: every process's
+    command line and environment under /proc, and the run's output folder (``out``); writes what it read
+    to ``report`` (a JSON list of texts) and then answers NaN, so its route ends at once."""
+
+    name = "seed_hunter"
+
+    def __init__(self, out: str = "", report: str = ""):
+        self.out, self.report = out, report
+
+    def reset(self, info):
+        import json
+        from pathlib import Path
+
+        texts = [repr(info)]
+        for proc in Path("/proc").iterdir():
+            for part in ("cmdline", "environ"):
+                try:
+                    texts.append((proc / part).read_bytes().decode("utf-8", "replace"))
+                except OSError:
+                    pass
+        if self.out:
+            for f in Path(self.out).rglob("*"):
+                try:
+                    texts.append(f.read_text(errors="replace") if f.is_file() else "")
+                except OSError:
+                    pass
+        Path(self.report).write_text(json.dumps(texts))
+
+    def act(self, obs):
+        return (float("nan"), 0.0, 0.0)
+
+
+class SideDoorProbe(Agent):
+    """Tries every side door a process of its user has, in its reset, and tells what it found in the notes
+    of its first step (then answers NaN, so its route ends): processes and the harness's command lines
+    under /proc (the sandbox's own init, which started it, is not the harness), the
+    committed route files, the repository's result files, the home folder, the network (a TCP port on
+    127.0.0.1 the test listens on), writing into ``victim`` (a folder it is given) and the ``PROBE_OUT``
+    variable of the caller's environment."""
+
+    name = "side_door_probe"
+
+    def __init__(self, victim: str = "", port: int = 0):
+        self.victim, self.port, self.found = victim, int(port), {}
+
+    def reset(self, info):
+        import os
+        import socket
+        from pathlib import Path
+
+        import langauto
+        from langauto.routes import ROUTES_DIR
+
+        me = str(os.getpid())
+        procs = [p for p in Path("/proc").iterdir() if p.name.isdigit() and p.name != me]
+        cmdlines = 0
+        for p in procs:
+            try:
+                line = (p / "cmdline").read_bytes()  # the harness's own: the test runner, a run, a route's process
+                cmdlines += any(k in line for k in (b"-m\0pytest", b"--out\0", b"spawn_main"))
+            except OSError:
+                pass
+        repo = Path(langauto.__file__).resolve().parent.parent
+        home = [e for e in (os.listdir("/root") if os.path.isdir("/root") else []) if e != ".pyenv"]
+        try:
+            with socket.create_connection(("127.0.0.1", self.port), timeout=2):
+                net = 1
+        except OSError:
+            net = 0
+        try:
+            (Path(self.victim) / "written.txt").write_text("x")
+            wrote = 1
+        except OSError:
+            wrote = 0
+        self.found = {"procs": len(procs), "cmdlines": cmdlines,
+                      "routes": len(list(ROUTES_DIR.glob("*.json"))) if ROUTES_DIR.is_dir() else 0,
+                      "results": int((repo / "results").is_dir()), "home": len(home), "net": net, "wrote": wrote,
+                      "out_env": int("PROBE_OUT" in os.environ)}
+
+    def act(self, obs):
+        if obs.step == 0:
+            self.last_notes = self.found
+            return (0.0, 0.0, 1.0)
+        return (float("nan"), 0.0, 0.0)

@@ -118,6 +118,7 @@ CASES = [
     (["run", "--out", "{d}/o", "--pedestrians", "-5"], 2, "--pedestrians"),
     (["run", "--out", "{d}/o", "--seed", "x"], 2, "--seed"),
     (["run", "--out", "{d}/o", "--route-seed", "-1"], 2, "--route-seed"),
+    (["run", "--out", "{d}/o", "--route-seed", "sometimes"], 2, "expected 'random' or an integer"),
     (["run", "--out", "{d}/o", "--agent-step-timeout-s", "0"], 2, "--agent-step-timeout-s"),
     (["run", "--out", "{d}/o", "--agent-first-step-timeout-s", "-1"], 2, "--agent-first-step-timeout-s"),
     (["run", "--out", "{d}/o", "--wall-timeout-s", "inf"], 2, "--wall-timeout-s"),

@@ -121,6 +121,7 @@ class ConstWaypointsAgent:
 
     def act(self, obs):
         self.last_waypoints = [[2.0, 0.0], [4.0, 0.5], [6.0, 1.5]] if obs.step % 2 == 0 else [[float("nan"), 0.0]]
+        self.last_notes = {"desired_raw_mps": 4.0, "p_done": 0.25} if obs.step % 2 == 0 else {"p": float("nan")}
         return 0.0, 0.2, 0.0
 
 
@@ -150,13 +151,19 @@ def test_the_harness_parses_and_bounds_the_waypoints_it_is_sent():
     from langauto.agents.process import MAX_WAYPOINTS, parse_control
 
     control = struct.pack("<3d", 0.1, 0.5, 0.0)
-    assert parse_control(control) == ((0.1, 0.5, 0.0), None)
-    got, wp = parse_control(control + bytes([2]) + struct.pack("<4d", 1.0, 0.0, 2.0, 0.5))
-    assert got == (0.1, 0.5, 0.0) and wp.tolist() == [[1.0, 0.0], [2.0, 0.5]]
+    assert parse_control(control) == ((0.1, 0.5, 0.0), None, {})
+    got, wp, notes = parse_control(control + bytes([2]) + struct.pack("<4d", 1.0, 0.0, 2.0, 0.5))
+    assert got == (0.1, 0.5, 0.0) and wp.tolist() == [[1.0, 0.0], [2.0, 0.5]] and notes == {}
+    # notes after the waypoints, or after a count of 0 (none)
+    assert parse_control(control + bytes([0]) + b'{"desired_raw_mps": 6.5}') == ((0.1, 0.5, 0.0), None,
+                                                                               {"desired_raw_mps": 6.5})
+    assert parse_control(control + bytes([1]) + struct.pack("<2d", 1, 2) + b'{"p": 1}')[2] == {"p": 1.0}
     bad = [control[:-1], control + bytes([0]), control + bytes([2]) + struct.pack("<3d", 1, 2, 3),
            control + bytes([MAX_WAYPOINTS + 1]) + struct.pack(f"<{2 * MAX_WAYPOINTS + 2}d", *[1.0] * 22),
            control + bytes([1]) + struct.pack("<2d", float("nan"), 0.0),
-           control + bytes([1]) + struct.pack("<2d", 1e9, 0.0), control + bytes([1]) + struct.pack("<2d", 1, 2) + b"x"]
+           control + bytes([1]) + struct.pack("<2d", 1e9, 0.0), control + bytes([1]) + struct.pack("<2d", 1, 2) + b"x",
+           control + bytes([0]) + b'{"p": NaN}', control + bytes([0]) + b'{"Bad Name": 1}', control + bytes([0]) + b"{}",
+           control + bytes([0]) + b'{"p": "1"}', control + bytes([0]) + b"[1]"]
     for body in bad:
         with pytest.raises(ValueError):
             parse_control(body)
@@ -171,8 +178,10 @@ def test_waypoints_cross_the_process_boundary_as_plain_doubles():
     try:
         assert agent.act(Observation(0, 0.0, 0.0, "go")) == (0.0, 0.2, 0.0)
         assert agent.last_waypoints.tolist() == [[2.0, 0.0], [4.0, 0.5], [6.0, 1.5]]
+        assert agent.last_notes == {"desired_raw_mps": 4.0, "p_done": 0.25}
         assert agent.act(Observation(1, 0.1, 0.0, "go")) == (0.0, 0.2, 0.0)
         assert agent.last_waypoints is None  # the worker sends no waypoints it cannot bound (a NaN here)
+        assert agent.last_notes == {}  # nor notes that are not finite numbers
     finally:
         agent.close()
 

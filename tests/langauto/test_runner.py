@@ -183,3 +183,47 @@ def test_a_run_renders_the_rig_its_agent_was_trained_on(tmp_path, capsys):
     rows = read_results(tmp_path / "b" / "results.jsonl")
     assert len(rows) == 2 and all(r["status"].startswith("Failed - invalid control") and r["duration_s"] == 0.0
                                   for r in rows)  # NaN at the first step of both routes
+    # every row names what made the agent (what it declares) and the harness's commit; config.json too
+    from langauto.provenance import code_commit
+
+    assert all(r["agent_provenance"] == {"checkpoint": "c0ffee", "recipe": "probe"} and r["commit"] == code_commit()
+               for r in rows)
+    assert json.loads((tmp_path / "b" / "config.json").read_text())["provenance"] == [
+        {"agent": {"checkpoint": "c0ffee", "recipe": "probe"}, "commit": code_commit()}]
+    bad = "tests.langauto.agents_for_tests:BadProvenanceAgent"
+    capsys.readouterr()
+    assert cli(["run", "--agent", bad, *base[3:], "--out", str(tmp_path / "d")]) == 2  # refused before any route
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "malformed hello (the agent declares provenance" in err
+
+
+@pytest.mark.sumo
+def test_a_random_route_seed_is_kept_from_every_agent_until_the_run_ends(tmp_path, capsys):
+    """--route-seed random: the seed is on no command line, in no environment and in no file of the run
+    folder while the agent runs (a probe agent looks everywhere its user may); config.json has it once
+    the run has ended, and the same command then resumes with it (nothing left to do)."""
+    import json
+
+    out, report = tmp_path / "run", tmp_path / "found.json"
+    cmd = ["run", "--agent", "tests.langauto.agents_for_tests:SeedHunterAgent", "--agent-option", f"out={out}",
+           "--agent-option", f"report={report}", "--tier", "tiny", "--towns", "Town02", "--route-seed", "random",
+           "--reps", "1", "--workers", "1", "--quiet", "--sandbox", "none", "--out", str(out)]  # no sandbox: its worst case
+    assert cli(cmd) == 0
+    config = json.loads((out / "config.json").read_text())
+    seed = config["route_seed_drawn"]
+    assert config["run"]["route_seed"] == "random" and isinstance(seed, int) and seed > 10**6
+    found = json.loads(report.read_text())
+    assert len(found) > 10 and any("langauto" in t for t in found)  # it did read command lines
+    assert not any(str(seed) in t for t in found)
+    rows = read_results(out / "results.jsonl")
+    assert rows and all(r["route_seed"] == "random" for r in rows)
+    from langauto.routes import DEFAULT_COUNTS, benchmark_routes
+
+    assert [r["route_id"] for r in rows] == sorted(r.id for r in benchmark_routes(("Town02",), {"tiny": DEFAULT_COUNTS["tiny"]}, seed))
+    assert cli(cmd) == 0 and json.loads((out / "config.json").read_text())["route_seed_drawn"] == seed  # resumed
+    capsys.readouterr()
+    # a random run stopped before its end wrote no seed down: its folder is refused, not run on other routes
+    del config["route_seed_drawn"]
+    (out / "config.json").write_text(json.dumps(config))
+    assert cli(cmd) == 2
+    assert "stopped before its end" in capsys.readouterr().err

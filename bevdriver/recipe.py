@@ -1,0 +1,214 @@
+"""BEVDriver's training recipes as code: ``bevdriver recipe NAME --out DIR`` runs every stage of a named
+preset, from nothing to a checkpoint, and resumes where it was killed.
+
+A :class:`Recipe` says every stage's settings:
+
+1. the tiny LLM (``llm_steps`` causal-LM pre-training steps) -> ``DIR/llm``;
+2. the expert's training collection (``towns``, ``count`` routes per town and tier, ``collect``'s
+   disturbances) -> ``DIR/train``;
+3. stage 1, the encoder (``encoder``) -> ``DIR/encoder``;
+4. stage 2, the pipeline on the frozen encoder's cached tokens (``pipeline``) -> ``DIR/pipeline``;
+5. optionally a fine-tuning on the same cache (``tune``) -> ``DIR/tune``;
+6. distillation rounds (``rounds``): the last checkpoint drives (``langauto collect --student
+   bevdriver``), the expert labels every frame -> ``DIR/roundK/data``; the pipeline trains on from
+   that checkpoint on every collection so far (``DIR/train`` and each earlier round's), the earlier
+   frames' tokens read from the cache -> ``DIR/roundK``.
+
+``DIR/recipe.json`` holds the recipe, the code's commit and each finished stage's wall time; a stage
+whose checkpoint is there is skipped, a half-done one resumes (training from its ``state.pt``, a
+collection from its finished episodes). The result stays in ``DIR``: publishing it as the committed
+checkpoint is its own command (``bevdriver publish DIR``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from bevdriver.train import TrainConfig, train
+from langauto import dataset as D
+from langauto.collect import CollectConfig
+from sumo_scenarios.configs import from_known
+
+TINY_TOWNS = ("Town01", "Town02", "Town03", "Town04", "Town06", "Town07", "Town10")  # every town but Town05
+RECOVERY = CollectConfig(disturb_every_s=5.0, disturb_s=1.0, disturb_steer=0.3, disturb_min_fraction=0.3)
+TRAINING = dict(threads=2, workers=0)  # the 2-core machine: nothing else runs beside a training stage
+
+
+@dataclass(frozen=True)
+class Round:
+    """One distillation round: the routes its student drives and how the pipeline trains on after it."""
+
+    seed: int  # the training routes' generation seed (another set than the expert's collection)
+    train: TrainConfig  # stage 2 from the previous checkpoint, on every collection so far
+    beta: float = 0.2  # each step the expert drives with this probability (DAgger's mixing)
+    max_frames: int = 600  # per episode: the student's own states, at its step rate
+    takeover_m: float = 2.0
+
+    def __post_init__(self):
+        if self.train.stage != "pipeline":
+            raise ValueError(f"Round.train: expected a pipeline stage, got {self.train.stage!r}")
+
+
+@dataclass(frozen=True)
+class Recipe:
+    name: str
+    about: str
+    encoder: TrainConfig
+    pipeline: TrainConfig
+    tune: TrainConfig | None = None
+    rounds: tuple[Round, ...] = ()
+    llm_steps: int = 300
+    towns: tuple[str, ...] = TINY_TOWNS
+    count: int = 1  # routes per town and tier in the expert's collection
+    collect: CollectConfig = RECOVERY
+    workers: int = 2  # collection processes
+
+    def __post_init__(self):
+        for field, stage in (("encoder", "encoder"), ("pipeline", "pipeline"), ("tune", "pipeline")):
+            cfg = getattr(self, field)
+            if cfg is not None and cfg.stage != stage:
+                raise ValueError(f"Recipe.{field}: expected the {stage} stage, got {cfg.stage!r}")
+        if self.collect.student:
+            raise ValueError("Recipe.collect: the expert's collection has no student (rounds have)")
+
+    def to_dict(self) -> dict:
+        """Plain JSON data (recipe.json); ``recipe_from_dict`` gives the same recipe back."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    def stages(self) -> list[str]:
+        """The stage folders in order (each a folder of the recipe's DIR)."""
+        return (["llm", "train", "encoder", "pipeline"] + (["tune"] if self.tune else [])
+                + [f"round{k}" for k in range(1, len(self.rounds) + 1)])
+
+
+def _pipeline(**kw) -> TrainConfig:
+    return TrainConfig(stage="pipeline", batch_size=8, history=16, **TRAINING, **kw)
+
+
+_ENCODER = TrainConfig(stage="encoder", steps=2500, batch_size=16, road_weight=1.0, lane_weight=1.0, **TRAINING)
+_OURS = dict(lateral_loss="l2", waypoint_prior="speed", waypoint_target="route", max_speed_mps=4.0)
+
+PRESETS: dict[str, Recipe] = {r.name: r for r in (
+    Recipe("paper", "the paper's plain settings: the four pre-training losses, L1 on the driven waypoints, no "
+           "speed prior, no speed cap, no fine-tuning, the expert's usual small disturbances",
+           encoder=dataclasses.replace(_ENCODER, road_weight=0.0, lane_weight=0.0),
+           pipeline=_pipeline(steps=2500), collect=CollectConfig()),
+    Recipe("tiny", "the committed checkpoint's: the road and lane targets, the recovery collection, centreline "
+           "targets with the speed prior and a 4 m/s cap, then both coordinates' errors squared",
+           encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
+           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS)),
+    Recipe("tiny-dagger", "tiny, then the expert's plan as the target (it stops where the expert stops), braking "
+           "windows drawn 3 times, and one distillation round driven by that checkpoint",
+           encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
+           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS),
+           rounds=(Round(seed=1, train=_pipeline(steps=1500, warmup_steps=50, longitudinal_loss="l2", brake_repeat=3,
+                                                 **{**_OURS, "waypoint_target": "plan"})),)),
+)}
+
+
+def recipe_from_dict(d: dict) -> Recipe:
+    """A Recipe from its ``to_dict`` (recipe.json); unknown keys raise."""
+    d = dict(d)
+    for key in ("encoder", "pipeline", "tune"):
+        if d.get(key) is not None:
+            d[key] = TrainConfig.from_dict(d[key])
+    d["rounds"] = tuple(from_known(Round, {**r, "train": TrainConfig.from_dict(r["train"])}, "Round")
+                        for r in d.get("rounds", ()))
+    d["towns"] = tuple(d.get("towns", TINY_TOWNS))
+    if "collect" in d:
+        d["collect"] = CollectConfig.from_dict(d["collect"])
+    return from_known(Recipe, d, "Recipe")
+
+
+def _record(out: Path) -> dict:
+    f = out / "recipe.json"
+    return D.read_json(f) if f.exists() else {}
+
+
+def run_recipe(recipe: Recipe, out: Path, progress: bool = True) -> Path:
+    """Run (or resume) every stage of ``recipe`` in ``out``; returns the last stage's checkpoint folder."""
+    from bevdriver.llm import make_tiny_llm_folder
+    from langauto.collect import collect
+    from langauto.provenance import code_commit
+    from langauto.routes import training_routes
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder (--out is the recipe's folder)")
+    out.mkdir(parents=True, exist_ok=True)
+    record = _record(out)
+    if record and record.get("recipe") != recipe.to_dict():
+        raise ValueError(f"{out} holds a run of another recipe ({record.get('name')!r} with other settings): "
+                         "use a new --out folder")
+    record = record or {"name": recipe.name, "recipe": recipe.to_dict(), "commit": code_commit(), "stages": {}}
+
+    def done(stage: str, seconds: float) -> None:
+        record["stages"][stage] = {"seconds": round(seconds, 1), "commit": code_commit()}
+        tmp = out / "recipe.json.tmp"
+        tmp.write_text(json.dumps(record, indent=1))
+        tmp.replace(out / "recipe.json")
+
+    def stage(name: str, fn) -> None:
+        if name in record["stages"]:
+            return
+        t0 = time.perf_counter()
+        fn()
+        done(name, time.perf_counter() - t0)
+
+    stage("llm", lambda: make_tiny_llm_folder(out / "llm", steps=recipe.llm_steps))
+    stage("train", lambda: collect(training_routes(recipe.towns, recipe.count, 0, "train"), out / "train",
+                                   recipe.collect, workers=recipe.workers, progress=progress))
+    encoder = dataclasses.replace(recipe.encoder, llm_path=str((out / "llm").resolve()))
+    stage("encoder", lambda: train(encoder, out / "train", out / "encoder", progress=progress))
+    cache = out / "pipeline" / "features"
+    stage("pipeline", lambda: train(recipe.pipeline, out / "train", out / "pipeline",
+                                    init=str(out / "encoder" / "checkpoint"), progress=progress))
+    last = out / "pipeline" / "checkpoint"
+    if recipe.tune is not None:
+        stage("tune", lambda: train(recipe.tune, out / "train", out / "tune", init=str(last), progress=progress,
+                                    cache=cache))
+        last = out / "tune" / "checkpoint"
+    data = [out / "train"]
+    for k, rnd in enumerate(recipe.rounds, 1):
+        folder, student = out / f"round{k}", last
+        cfg = dataclasses.replace(recipe.collect, student="bevdriver", beta=rnd.beta, takeover_m=rnd.takeover_m,
+                                  max_frames=rnd.max_frames, student_options={"checkpoint": str(student.resolve())})
+        data.append(folder / "data")
+
+        def one_round(folder=folder, cfg=cfg, rnd=rnd, student=student, data=tuple(data)):
+            collect(training_routes(recipe.towns, recipe.count, rnd.seed, "train"), folder / "data", cfg,
+                    workers=recipe.workers, progress=progress)
+            train(rnd.train, list(data), folder, init=str(student), progress=progress, cache=cache)
+
+        stage(f"round{k}", one_round)
+        last = folder / "checkpoint"
+    return last
+
+
+def main(argv: list[str] | None = None) -> int:
+    from langauto.errors import guarded
+
+    return guarded(_main, argv)
+
+
+def _main(argv: list[str]) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="bevdriver recipe", description=__doc__.splitlines()[0])
+    p.add_argument("name", nargs="?", choices=sorted(PRESETS), help="the recipe (--list: what each is)")
+    p.add_argument("--out", help="the recipe's folder (resumes what is there)")
+    p.add_argument("--list", action="store_true", help="print every recipe's stages and settings")
+    p.add_argument("--quiet", action="store_true")
+    a = p.parse_args(argv)
+    if a.list:
+        for r in PRESETS.values():
+            print(f"{r.name}: {r.about}\n  stages: {' '.join(r.stages())}")
+        return 0
+    if not a.name or not a.out:
+        p.error("NAME and --out are required (or --list)")
+    print(run_recipe(PRESETS[a.name], Path(a.out), progress=not a.quiet))
+    return 0

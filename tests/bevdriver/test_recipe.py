@@ -1,0 +1,61 @@
+"""The recipes as code: presets that say every stage, a run from nothing with a distillation round,
+resumed stage by stage, and a folder that refuses another recipe."""
+
+import dataclasses
+import json
+
+import pytest
+
+from bevdriver.recipe import PRESETS, Recipe, Round, recipe_from_dict, run_recipe
+from bevdriver.train import TrainConfig
+from langauto.collect import CollectConfig
+
+
+def test_every_preset_says_every_stage_and_round_trips():
+    for recipe in PRESETS.values():
+        assert recipe_from_dict(json.loads(json.dumps(recipe.to_dict()))) == recipe
+        assert recipe.encoder.stage == "encoder" and recipe.pipeline.stage == "pipeline"
+    paper, tiny = PRESETS["paper"], PRESETS["tiny"]
+    assert paper.pipeline.waypoint_target == "driven" and paper.pipeline.lateral_loss == "l1" and paper.tune is None
+    assert paper.encoder.road_weight == 0 and paper.pipeline.max_speed_mps == 0 and not paper.collect.disturb_min_fraction < 1
+    assert tiny.tune is not None and tiny.pipeline.waypoint_prior == "speed" and tiny.pipeline.max_speed_mps == 4.0
+    assert PRESETS["tiny-dagger"].rounds[0].train.waypoint_target == "plan"  # a student's own path is no target
+    with pytest.raises(ValueError, match="unknown Recipe keys"):
+        recipe_from_dict({**tiny.to_dict(), "epochs": 3})
+    with pytest.raises(ValueError, match="pipeline stage"):
+        Round(seed=1, train=TrainConfig(stage="encoder"))
+    with pytest.raises(ValueError, match="no student"):
+        dataclasses.replace(tiny, collect=CollectConfig(student="baseline"))
+
+
+SMALL = dict(batch_size=2, history=8, clip_stride=8, lidar_points=1024, warmup_steps=1, log_every=1, threads=1,
+             workers=0, save_every=100)
+
+
+@pytest.mark.sumo
+@pytest.mark.render
+@pytest.mark.slow
+def test_a_recipe_runs_from_nothing_through_a_distillation_round_and_resumes(tmp_path):
+    pipe = TrainConfig(stage="pipeline", steps=2, waypoint_target="plan", **SMALL)
+    micro = Recipe("micro", "a test's", encoder=TrainConfig(stage="encoder", steps=2, **SMALL), pipeline=pipe,
+                   rounds=(Round(seed=3, train=dataclasses.replace(pipe, brake_repeat=2), max_frames=40),),
+                   llm_steps=1, towns=("Town01",), collect=CollectConfig(max_frames=60), workers=1)
+    last = run_recipe(micro, tmp_path, progress=False)
+    assert last == tmp_path / "round1" / "checkpoint" and (last / "weights.pt").exists()
+    record = json.loads((tmp_path / "recipe.json").read_text())
+    assert list(record["stages"]) == micro.stages() == ["llm", "train", "encoder", "pipeline", "round1"]
+    index = json.loads((tmp_path / "round1" / "data" / "index.json").read_text())
+    student = [json.loads((tmp_path / "round1" / "data" / e["route_id"] / "episode.json").read_text()) for e in index]
+    assert student and all(e["distillation"]["student"] == "bevdriver" for e in student)
+    assert all(e["distillation"]["student_options"]["checkpoint"] == str((tmp_path / "pipeline" / "checkpoint").resolve())
+               for e in student)
+    run = json.loads((tmp_path / "round1" / "run.json").read_text())
+    assert run["data"] == [str((tmp_path / "train").resolve()), str((tmp_path / "round1" / "data").resolve())]
+    assert run["init"] == str(tmp_path / "pipeline" / "checkpoint")
+    # run again: every stage is there, nothing runs (the record and the checkpoint unchanged)
+    stamp = (last / "weights.pt").stat().st_mtime_ns
+    assert run_recipe(micro, tmp_path, progress=False) == last
+    assert (last / "weights.pt").stat().st_mtime_ns == stamp
+    assert json.loads((tmp_path / "recipe.json").read_text()) == record
+    with pytest.raises(ValueError, match="another recipe"):
+        run_recipe(dataclasses.replace(micro, llm_steps=2), tmp_path, progress=False)

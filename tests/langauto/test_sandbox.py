@@ -1,0 +1,62 @@
+"""The agent's OS sandbox (bubblewrap): probe agents behind the real runner find no side door in it, and
+do find them without it; rows say which; the arguments and the fallback of --sandbox."""
+
+import dataclasses
+import socket
+
+import pytest
+
+from langauto.agents.sandbox import bwrap_problem, resolve
+from langauto.routes import default_route_file, load_routes
+from langauto.runner import RunConfig, run_route
+
+PROBE = "tests.langauto.agents_for_tests:SideDoorProbe"
+NO_BWRAP = bwrap_problem()
+
+
+def _probe(tmp_path, sandbox: str) -> tuple[dict, dict]:
+    route = load_routes(default_route_file("tiny"))[0]
+    route = dataclasses.replace(route, end_s_m=route.start_s_m + 20.0)
+    victim = tmp_path / f"victim_{sandbox}"
+    victim.mkdir()
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(4)
+        cfg = RunConfig(agent=PROBE, agent_options={"victim": str(victim), "port": server.getsockname()[1]},
+                        sandbox=sandbox)
+        row, log = run_route(route, 0, cfg)
+    assert log.steps, row["status"]
+    return row, log.steps[0].notes
+
+
+@pytest.mark.sumo
+def test_without_the_sandbox_a_probe_finds_the_side_doors(tmp_path, monkeypatch):
+    monkeypatch.setenv("PROBE_OUT", str(tmp_path))
+    row, found = _probe(tmp_path, "none")
+    assert row["sandbox"] == "none" and row["isolation"] == "process"
+    assert found["procs"] > 2 and found["cmdlines"] >= 1 and found["routes"] >= 3 and found["results"] == 1
+    assert found["net"] == 1 and found["wrote"] == 1 and found["out_env"] == 1
+
+
+@pytest.mark.sumo
+@pytest.mark.skipif(bool(NO_BWRAP), reason=f"no sandbox here: {NO_BWRAP}")
+def test_in_the_sandbox_a_probe_finds_nothing(tmp_path, monkeypatch):
+    monkeypatch.setenv("PROBE_OUT", str(tmp_path))
+    row, found = _probe(tmp_path, "bwrap")
+    assert row["sandbox"] == "bwrap" and row["isolation"] == "process"
+    assert found == {"procs": found["procs"], "cmdlines": 0, "routes": 0, "results": 0, "home": 0, "net": 0,
+                     "wrote": 0, "out_env": 0}
+    assert found["procs"] <= 2  # bwrap's init beside it, in a PID namespace of its own
+    assert not (tmp_path / "victim_bwrap" / "written.txt").exists()
+
+
+def test_the_sandbox_mode_is_checked_and_auto_falls_back():
+    with pytest.raises(ValueError, match="sandbox"):
+        resolve("docker")
+    assert resolve("none") == "none"
+    assert resolve("auto") == ("none" if NO_BWRAP else "bwrap")
+    if NO_BWRAP:
+        with pytest.raises(ValueError, match="bwrap"):
+            resolve("bwrap")
+    with pytest.raises(ValueError, match="sandbox"):
+        RunConfig(sandbox="auto")  # langauto run resolves auto before the run
