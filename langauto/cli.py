@@ -295,6 +295,32 @@ def _select(routes, towns) -> list:
     return [r for r in routes if r.town in wanted or map_label(r.town) in wanted]
 
 
+def _scenario_routes(paths: list[str]) -> list:
+    """Each scenario file named (a folder: its *.toml files, sorted) as a benchmark route; each checked
+    now, and two of one name refused (a row per scenario, keyed by its name)."""
+    from langauto.routes import scenario_task
+
+    files = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(p.glob("*.toml"))
+            if not found:
+                raise InputError(f"{p}: no scenario files (*.toml) in the folder")
+            files += found
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise InputError(f"{p}: no such scenario file or folder")
+    routes, seen = [], {}
+    for f in files:
+        route = scenario_task(f)
+        if route.id in seen:
+            raise InputError(f"{f}: scenario name {route.id!r} is also {seen[route.id]}'s: a suite needs one name each")
+        seen[route.id] = f
+        routes.append(route)
+    return routes
+
+
 def _sandbox(mode: str, agent: str) -> str:
     """``--sandbox``, resolved once for the run: bwrap or none (auto: bwrap where it works, said once if not)."""
     from langauto.agents import IN_PROCESS
@@ -343,8 +369,13 @@ def _run(args) -> int:
         raise UsageError("langauto run: argument --address: only with --backend ray")
     if args.route_seed is not None and args.routes:
         raise UsageError("langauto run: give --routes or --route-seed, not both")
+    if args.scenario and (args.routes or args.route_seed is not None or args.towns):
+        raise UsageError("langauto run: argument --scenario: the scenario files are the routes (no --routes, "
+                         "--route-seed or --towns with it)")
     drawn = _drawn_seed(Path(args.out)) if args.route_seed == "random" else None
-    if args.route_seed is not None:  # fresh routes no agent has seen (the committed files are public)
+    if args.scenario:
+        routes = _scenario_routes(args.scenario)
+    elif args.route_seed is not None:  # fresh routes no agent has seen (the committed files are public)
         from langauto.routes import DEFAULT_COUNTS, benchmark_routes
         from towns import TOWN_NAMES
 
@@ -544,6 +575,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="generate fresh routes for the tiers and towns asked for, instead of the committed "
                      "(public) files: 'random' (a leaderboard run: drawn from the OS, given to no agent or route "
                      "process, written to OUT/config.json when the run ends) or a number, to make a set again")
+    run.add_argument("--scenario", nargs="+", metavar="FILE",
+                     help="scenario files (or folders of them, e.g. sumo_scenarios/library/) driven as benchmark "
+                     "routes: each its own ego route, traffic and events, with generated instructions; a row each")
     run.add_argument("--sandbox", choices=("auto", "bwrap", "none"), default="auto",
                      help="run the agent's process in bubblewrap (its own PID namespace, no network, a private /tmp, "
                      "read-only code and its own files only); auto: where bwrap works here")

@@ -136,15 +136,17 @@ def start_course(world: World, route: Route, rep: int, seed: int, instructions: 
 
 
 def scenario_course(world: World, instructions: InstructionConfig = InstructionConfig(),
-                    end_margin_m: float = 3.0) -> Course:
+                    end_margin_m: float = 3.0, route_timeout: bool = False) -> Course:
     """The course of a started World's own ego route (a scenario file's): from where the ego stands to
     ``end_margin_m`` short of the route's end, scored and instructed as a benchmark route; its timeout
-    is the scenario's ``duration_s``."""
+    is the scenario's ``duration_s`` (``route_timeout``: a benchmark route's, by its length, where
+    that is longer: ``langauto run --scenario`` drives the route to its end)."""
     sc = world.scenario
     route = scenario_route(sc.name, sc.map_ref, sc.weather, world.route, world.ego_start_s_m,
                            max(world.ego_start_s_m + 1.0, world.route_path.length_m - end_margin_m))
     course = start_course(world, route, 0, sc.seed, instructions)
-    return dataclasses.replace(course, max_steps=int(round(sc.duration_s / DT_S)))
+    steps = int(round(sc.duration_s / DT_S))
+    return dataclasses.replace(course, max_steps=max(steps, course.max_steps) if route_timeout else steps)
 
 
 def observation(access: str, step: int, st: WorldState, shown: Shown, frame) -> Observation:

@@ -55,6 +55,8 @@ class Route:
     end_s_m: float  # where the route ends
     weather: str
     manoeuvres: tuple[Manoeuvre, ...]
+    scenario: str = ""  # a scenario file driven as this route (``langauto run --scenario``): its own ego
+    #   route, traffic, walkers and events; ``edges`` and the span then come from the World at the start
 
     @property
     def length_m(self) -> float:
@@ -66,6 +68,8 @@ class Route:
         d["manoeuvres"] = [{k: v for k, v in m.items() if v not in ("", 0) or k in ("start_s_m",)}
                            for m in d["manoeuvres"]]
         d["length_m"] = round(self.length_m, 1)
+        if not self.scenario:
+            del d["scenario"]
         return d
 
     @classmethod
@@ -77,8 +81,10 @@ class Route:
         rid = d.get("id", "?")
         if unknown:
             raise ValueError(f"{source}: route {rid}: unknown keys {sorted(unknown)}")
-        edges, mans = d.get("edges"), d.get("manoeuvres", [])
-        if not isinstance(edges, list) or not edges or not all(isinstance(e, str) for e in edges):
+        edges, mans, scenario = d.get("edges"), d.get("manoeuvres", []), d.get("scenario", "")
+        if not isinstance(scenario, str):
+            raise ValueError(f"{source}: route {rid}: 'scenario' must be a scenario file's path")
+        if not isinstance(edges, list) or not (edges or scenario) or not all(isinstance(e, str) for e in edges):
             raise ValueError(f"{source}: route {rid}: 'edges' must be a non-empty list of edge ids")
         if not isinstance(mans, list) or not all(isinstance(m, dict) for m in mans):
             raise ValueError(f"{source}: route {rid}: 'manoeuvres' must be a list of objects")
@@ -90,9 +96,19 @@ class Route:
             start, end = float(d["start_s_m"]), float(d["end_s_m"])
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{source}: route {rid}: {type(exc).__name__}: {exc}") from None
-        if not (math.isfinite(start) and math.isfinite(end) and 0 <= start < end):
+        if not (math.isfinite(start) and math.isfinite(end) and 0 <= start and (start < end or scenario)):
             raise ValueError(f"{source}: route {rid}: expected 0 <= start_s_m < end_s_m, got {start}, {end}")
-        return cls(d["id"], d["town"], d["tier"], tuple(edges), start, end, d["weather"], man)
+        return cls(d["id"], d["town"], d["tier"], tuple(edges), start, end, d["weather"], man, scenario)
+
+
+def scenario_task(path: Path) -> Route:
+    """A scenario file as a benchmark route to run (``langauto run --scenario``): checked now (a bad file is
+    one error before anything runs); its ego route is planned by the World when the route starts."""
+    from sumo_scenarios.scenario import load_scenario
+
+    sc = load_scenario(path)
+    return Route(sc.name, sc.map_ref, "scenario", tuple(sc.ego.route), 0.0, 0.0, sc.weather, (),
+                 str(Path(path).resolve()))
 
 
 def manoeuvres(net_path: Path, edges: tuple[str, ...]) -> tuple[Manoeuvre, ...]:

@@ -27,7 +27,7 @@ from langauto.episode import EpisodeLog, EpisodeWriter, compress, finish_partial
 from langauto.instructions import InstructionConfig
 from langauto.metrics import RunningScore, evaluate, timeout_s
 from langauto.pool import Task, run_pool
-from langauto.rollout import Course, Rollout, Tick, start_course
+from langauto.rollout import Course, Rollout, Tick, scenario_course, start_course
 from langauto.routes import Route
 from sumo_scenarios.scenario import EgoSpec, PedestrianSpec, Scenario, TrafficSpec
 from sumo_scenarios.sim import World
@@ -169,6 +169,15 @@ class RecorderHook:
         self.recorder.close()
 
 
+def scenario_of_file(route: Route, rep: int) -> Scenario:
+    """A scenario-file route's Scenario for repetition ``rep``: the file as written for rep 0, another
+    seed (traffic, walkers, jaywalkers) for each later one."""
+    from sumo_scenarios.scenario import load_scenario
+
+    sc = load_scenario(route.scenario)
+    return sc if rep == 0 else dataclasses.replace(sc, seed=route_seed(sc.seed, route.id, rep))
+
+
 def open_sensors(world: World, sc: Scenario, rig: str):
     from sumo_scenarios.sensors.render import Sensors
     from sumo_scenarios.sensors.rig import PRESETS
@@ -182,7 +191,7 @@ def run_route(route: Route, rep: int, cfg: RunConfig, log_path: Path | None = No
     The log is written to ``log_path`` as the route runs (plain JSONL; a temporary file if none is
     given). The agent runs behind the process boundary unless it is one of ours (expert, baseline).
     """
-    sc = scenario_for(route, rep, cfg)
+    sc = scenario_of_file(route, rep) if route.scenario else scenario_for(route, rep, cfg)
     t0 = time.perf_counter()
     tmp = None
     if log_path is None:
@@ -192,10 +201,15 @@ def run_route(route: Route, rep: int, cfg: RunConfig, log_path: Path | None = No
                         cfg.sandbox)
     writer = None
     try:
-        meta = row_meta(route, rep, cfg, agent.access, agent.isolation, agent.provenance, agent.sandbox)
-        with World(sc, route=route.edges, start_s_m=route.start_s_m) as world:
+        placed = {} if route.scenario else {"route": route.edges, "start_s_m": route.start_s_m}
+        with World(sc, **placed) as world:
             st = world.start()
-            course = start_course(world, route, rep, sc.seed, cfg.instructions)
+            if route.scenario:  # the file's own ego route, from where the ego stands, scored as any route
+                course = scenario_course(world, cfg.instructions, route_timeout=True)
+                route = dataclasses.replace(course.route, scenario=route.scenario)
+            else:
+                course = start_course(world, route, rep, sc.seed, cfg.instructions)
+            meta = row_meta(route, rep, cfg, agent.access, agent.isolation, agent.provenance, agent.sandbox)
             writer = EpisodeWriter(log_path, course.log, meta)
             hooks = [lambda t: writer.step(t.record)]
             sensors = None

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import pytest
 
@@ -227,3 +228,44 @@ def test_a_random_route_seed_is_kept_from_every_agent_until_the_run_ends(tmp_pat
     (out / "config.json").write_text(json.dumps(config))
     assert cli(cmd) == 2
     assert "stopped before its end" in capsys.readouterr().err
+
+
+@pytest.mark.sumo
+def test_scenario_files_run_as_benchmark_routes_with_their_events(tmp_path, capsys):
+    """--scenario: each file's own ego route, traffic and events, scored with a row per scenario (keyed by
+    its name); an agent behind the process boundary drives it (the events trigger on the ego's position,
+    whoever drives); the scenario notices are shown; the logs rescore to the same rows."""
+    from langauto.episode import read_episode
+    from langauto.runner import rescore
+
+    lib = Path(__file__).resolve().parents[2] / "sumo_scenarios" / "library"
+    files = [str(lib / "pedestrian_crossing.toml"), str(lib / "red_light_runner.toml")]
+    out = tmp_path / "expert"
+    assert cli(["run", "--agent", "expert", "--scenario", *files, "--episode-logs", "--quiet", "--workers", "1",
+                "--out", str(out)]) == 0
+    rows = read_results(out / "results.jsonl")
+    assert [r["route_id"] for r in rows] == ["pedestrian_crossing", "red_light_runner"]
+    assert all(r["tier"] == "scenario" and r["status"] == "Completed" and r["route_length_m"] > 100 for r in rows)
+    notices = {r["route_id"]: {s.notice for s in read_episode(out / "episodes" / f"{r['route_id']}_rep0.jsonl.gz")[0].steps}
+               for r in rows}
+    assert "Pedestrians are crossing ahead." in notices["pedestrian_crossing"]
+    assert "Runner from the left." in notices["red_light_runner"]
+    assert rescore(out).identical
+    drift = tmp_path / "drift"  # a module-path agent in its own process: the runner's event still fires
+    assert cli(["run", "--agent", "tests.langauto.agents_for_tests:DriftingAgent", "--scenario", files[1],
+                "--episode-logs", "--quiet", "--workers", "1", "--out", str(drift)]) == 0
+    (row,) = read_results(drift / "results.jsonl")
+    assert row["isolation"] == "process" and row["route_id"] == "red_light_runner"
+    capsys.readouterr()
+    # a folder of them, names that clash, a file that is not one, routes beside them: one error each
+    twin = tmp_path / "twin"
+    twin.mkdir()
+    (twin / "a.toml").write_text((lib / "cut_in.toml").read_text())
+    (twin / "b.toml").write_text((lib / "cut_in.toml").read_text())
+    assert cli(["run", "--agent", "expert", "--scenario", str(twin), "--out", str(tmp_path / "x")]) == 1
+    assert "is also" in capsys.readouterr().err
+    (tmp_path / "bad.toml").write_text("name = 3\n")
+    assert cli(["run", "--agent", "expert", "--scenario", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "y")]) == 1
+    assert capsys.readouterr().err.count("\n") == 1
+    assert cli(["run", "--agent", "expert", "--scenario", files[0], "--towns", "Town01", "--out", str(tmp_path / "z")]) == 2
+    assert "the scenario files are the routes" in capsys.readouterr().err
