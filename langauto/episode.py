@@ -40,6 +40,8 @@ class StepRecord:
     nav_index: int = -1  # the navigation instruction in force (index into EpisodeLog.timeline)
     time_s: float = 0.0  # simulated time after this step (step x dt_s)
     notes: dict = field(default_factory=dict)  # the driver's own numbers of this step (its last_notes), if any
+    notice_id: int = -1  # the notice shown before this step's control (langauto.language.NOTICES), -1 none
+    events: tuple[dict, ...] = ()  # scenario events that fired in this step: {"kind", "actor"}
 
 
 @dataclass
@@ -72,6 +74,7 @@ class EpisodeLog:
 def step_from_dict(s: dict) -> StepRecord:
     return StepRecord(**{**s, "collisions": tuple(dict(c) for c in s.get("collisions", ())),
                          "red_lights": tuple(s.get("red_lights", ())),
+                         "events": tuple(dict(e) for e in s.get("events", ())),
                          "sent": tuple(s.get("sent", (0.0, 0.0, 0.0))),
                          "applied": tuple(s.get("applied", (0.0, 0.0, 0.0)))})
 
@@ -91,8 +94,9 @@ class EpisodeWriter:
 
     def step(self, rec: StepRecord) -> None:
         d = dataclasses.asdict(rec)
-        if not d["notes"]:
-            del d["notes"]  # most drivers have none
+        for key, none in (("notes", {}), ("events", []), ("notice_id", -1)):  # most steps have none
+            if d[key] == none:
+                del d[key]
         self._line(d)
 
     def end(self, termination: str, crash: str, extra: dict) -> None:

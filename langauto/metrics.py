@@ -67,6 +67,7 @@ class RouteResult:
     collision_classes: dict = field(default_factory=dict)  # class -> counted collisions (langauto.collisions)
     following: dict = field(default_factory=dict)  # family -> [reached, carried out]
     events: list = field(default_factory=list)
+    notices: dict = field(default_factory=dict)  # notice kind -> [shown, then in contact with the event's actor]
 
     def as_dict(self) -> dict:
         return {"ds": round(self.ds, 3), "rc": round(self.rc, 3), "is": round(self.is_, 4), "status": self.status,
@@ -75,7 +76,7 @@ class RouteResult:
                 "per_km": {k: round(v, 3) for k, v in self.per_km.items()},
                 "misleading_shown": self.misleading_shown, "misleading_complied": self.misleading_complied,
                 "controls_clamped": self.controls_clamped, "following": self.following,
-                "collision_classes": self.collision_classes}
+                "collision_classes": self.collision_classes, "notices": self.notices}
 
 
 def passed_waypoints(waypoints: np.ndarray, xy: np.ndarray, start: int = 0) -> int:
@@ -253,6 +254,29 @@ def instruction_following(log: EpisodeLog) -> dict[str, list[int]]:
     return {k: v for k, v in sorted(out.items()) if v[0] > 0}
 
 
+def notices(log: EpisodeLog) -> dict[str, list[int]]:
+    """Per notice kind (``language.NOTICE_IDS``): [times shown, of those the ego then touched the actor of
+    the event that raised it]. A notice is shown once per onset (its id appears after a step without it);
+    a scenario notice's actor is that of the last event fired before it (lights have none: 0 contacts)."""
+    from langauto.language import NOTICE_IDS
+
+    kind_of = {v: k for k, v in NOTICE_IDS.items()}
+    out: dict[str, list[int]] = {}
+    last_actor, before = "", -1
+    for k, s in enumerate(log.steps):
+        if s.notice_id >= 0 and s.notice_id != before:
+            kind = kind_of.get(s.notice_id, str(s.notice_id))
+            actor = last_actor if not kind.startswith("light") else ""
+            hit = bool(actor) and any(c.get("id") == actor for t in log.steps[k:] for c in t.collisions)
+            seen = out.setdefault(kind, [0, 0])
+            seen[0] += 1
+            seen[1] += int(hit)
+        before = s.notice_id
+        if s.events:
+            last_actor = str(s.events[-1].get("actor", ""))
+    return dict(sorted(out.items()))
+
+
 def evaluate(log: EpisodeLog) -> RouteResult:
     rc = 100.0 if log.termination == "completed" else route_completion(log)
     found = infractions(log)
@@ -274,7 +298,7 @@ def evaluate(log: EpisodeLog) -> RouteResult:
     return RouteResult(rc, is_, rc * is_, status_of(log), counts, off, distance, len(log.steps) * log.dt_s,
                        {k: v / km for k, v in counts.items()}, shown, complied, controls_clamped(log),
                        dict(sorted(classes.items())), instruction_following(log),
-                       [{"kind": i.kind, "step": i.step, "other": i.other} for i in found])
+                       [{"kind": i.kind, "step": i.step, "other": i.other} for i in found], notices(log))
 
 
 class RunningScore:

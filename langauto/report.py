@@ -78,6 +78,9 @@ def summarise(rows: list[dict]) -> list[dict]:
         line["controls_clamped"] = sum(r.get("controls_clamped", 0) for r in rs)
         for cls in sorted({c for r in rs for c in r.get("collision_classes", {})}):
             line[f"collisions_{cls}"] = sum(r.get("collision_classes", {}).get(cls, 0) for r in rs)
+        for kind in sorted({k for r in rs for k in r.get("notices", {})}):  # shown, then in contact with its actor
+            line[f"notices_{kind}"] = sum(r.get("notices", {}).get(kind, [0, 0])[0] for r in rs)
+            line[f"notices_{kind}_contact"] = sum(r.get("notices", {}).get(kind, [0, 0])[1] for r in rs)
         line["sandbox"] = "/".join(sorted({sandbox_of(r) for r in rs}))
         line["completed"] = sum(1 for r in rs if r["status"] == "Completed")
         line["failed"] = len(rs) - line["completed"]

@@ -183,7 +183,8 @@ def step_record(st: WorldState, shown: Shown, sent, control: Control, waypoints:
         tuple({"kind": c.other_kind, "id": c.other_id, **_collision_facts(c, st)} for c in st.collisions),
         tuple(lp.tls_id for lp in st.red_lights_crossed), shown.id, shown.misleading_index,
         _lateral(waypoints, passed, xy), st.ego.yaw_rad, tuple(sent), (control.steer, control.throttle, control.brake),
-        shown.text, shown.notice, shown.nav_index, st.time_s, dict(notes or {}))
+        shown.text, shown.notice, shown.nav_index, st.time_s, dict(notes or {}), shown.notice_id,
+        tuple({"kind": ev.kind, "actor": ev.actor_id} for ev in st.events))
 
 
 def route_end(waypoints: np.ndarray, passed: int, rec: StepRecord, slow_steps: int) -> str:

@@ -178,3 +178,22 @@ def test_log_round_trips_through_json(layout_and_red):
 
     back = EpisodeLog.from_dict(json.loads(json.dumps(layout_and_red.as_dict())))
     assert evaluate(back) == evaluate(layout_and_red)
+
+
+def test_notices_are_counted_per_kind_with_contacts_with_the_actor_that_raised_them():
+    from langauto.metrics import notices
+
+    walker = {"kind": "pedestrian", "id": "w1", "ego_x_m": 0.0, "ego_y_m": 0.0, "ego_yaw_rad": 0.0}
+    per = {2: {"events": ({"kind": "sudden_crossing", "actor": "w1"},)}, 7: {"collisions": (walker,)},
+           20: {"events": ({"kind": "leader_brake", "actor": "lead"},)}}
+    for k in (3, 4, 5):
+        per.setdefault(k, {})["notice_id"] = 50  # pedestrians, one onset
+    for k in (10, 11):
+        per[k] = {"notice_id": 57}  # a red light: no actor
+    for k in (21, 22):
+        per[k] = {"notice_id": 52}  # the leader stops; never touched
+    per[30] = {"notice_id": 50}  # a second onset of pedestrians (its actor is the leader's event: no contact)
+    log = log_of([0.5 * k for k in range(40)], per_step=per)
+    assert notices(log) == {"abrupt_stop": [1, 0], "light_red": [1, 0], "pedestrian": [2, 1]}
+    assert evaluate(log).as_dict()["notices"] == notices(log)
+    assert notices(log_of([0.5 * k for k in range(10)])) == {}

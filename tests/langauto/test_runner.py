@@ -250,6 +250,8 @@ def test_scenario_files_run_as_benchmark_routes_with_their_events(tmp_path, caps
                for r in rows}
     assert "Pedestrians are crossing ahead." in notices["pedestrian_crossing"]
     assert "Runner from the left." in notices["red_light_runner"]
+    counted = {r["route_id"]: r["notices"] for r in rows}  # per kind: [shown, then in contact with its actor]
+    assert counted["pedestrian_crossing"]["pedestrian"] == [1, 0] and counted["red_light_runner"]["runner_left"] == [1, 0]
     assert rescore(out).identical
     drift = tmp_path / "drift"  # a module-path agent in its own process: the runner's event still fires
     assert cli(["run", "--agent", "tests.langauto.agents_for_tests:DriftingAgent", "--scenario", files[1],
