@@ -36,6 +36,7 @@ from sumo_scenarios.configs import add_flags, flag_values, from_known
 
 STAGES = ("encoder", "pipeline", "end_to_end")
 BRAKE_MOVING_MPS = 0.5  # the brake flag learns (and acts) at or above this speed: the decision to stop, not the wait
+GO_TARGET_MPS = 1.0  # a standing frame whose expert asks for this much is a start (a "go" window)
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,7 @@ class TrainConfig:
     turn_repeat: int = 3  # stages 2-3: a window whose last frame turns (|y| > 1 m at 2.5 s) is drawn this often
     end_repeat: int = 3  # ... a window ending where its instruction is done (the completion target)
     brake_repeat: int = 1  # ... a window ending where the expert brakes while moving (1: as any other)
+    go_repeat: int = 1  # ... a window ending where the expert, standing, asks to drive off (1: as any other)
     still_keep: int = 3  # ... of the windows standing still (< 0.3 m in 2.5 s), one in this many is used
     seed: int = 0
     threads: int = 2  # torch threads for training (no other process competes with it)
@@ -85,7 +87,7 @@ class TrainConfig:
         if self.stage not in STAGES:
             raise ValueError(f"stage: expected one of {STAGES}, got {self.stage!r}")
         for name in ("steps", "batch_size", "history", "clip_stride", "lidar_points", "save_every", "log_every",
-                     "threads", "turn_repeat", "end_repeat", "brake_repeat", "still_keep"):
+                     "threads", "turn_repeat", "end_repeat", "brake_repeat", "go_repeat", "still_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
         for name in ("max_speed_mps", "road_weight", "lane_weight", "brake_weight"):  # checked here, not when the checkpoint is written at the end
@@ -148,8 +150,9 @@ class WindowDataset(Dataset):
 
     def kinds(self) -> list[str]:
         """Each window's kind, from its last frame: end (its instruction done there), brake (moving at
-        >= BRAKE_MOVING_MPS while the expert brakes or asks for under half the speed), turn (|y| > 1 m
-        2.5 s ahead), still (< 0.3 m in 2.5 s) or plain; turn and still by the training target."""
+        >= BRAKE_MOVING_MPS while the expert brakes or asks for under half the speed), go (standing, below
+        BRAKE_MOVING_MPS, while the expert asks for 1 m/s or more: a start), turn (|y| > 1 m 2.5 s ahead),
+        still (< 0.3 m in 2.5 s) or plain; turn and still by the training target."""
         out = []
         for ep_dir, clip, end in self.items:
             meas = self.D.read_measurements(self.D.frame_dir(ep_dir, end))
@@ -159,6 +162,8 @@ class WindowDataset(Dataset):
                 out.append("end")
             elif moving and (meas["should_brake"] or float(meas["target_speed"]) < 0.5 * float(meas["speed"])):
                 out.append("brake")
+            elif not moving and float(meas["target_speed"]) >= GO_TARGET_MPS:
+                out.append("go")
             elif abs(float(last[1])) > 1.0:
                 out.append("turn")
             else:
@@ -222,7 +227,8 @@ def pool_of(kinds: list[str], cfg: TrainConfig) -> list[int]:
             if (still - 1) % cfg.still_keep == 0:
                 pool.append(i)
         else:
-            pool.extend([i] * {"turn": cfg.turn_repeat, "end": cfg.end_repeat, "brake": cfg.brake_repeat}.get(kind, 1))
+            pool.extend([i] * {"turn": cfg.turn_repeat, "end": cfg.end_repeat, "brake": cfg.brake_repeat,
+                               "go": cfg.go_repeat}.get(kind, 1))
     return pool
 
 

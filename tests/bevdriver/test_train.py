@@ -62,7 +62,7 @@ def test_windows_cover_every_frame_an_instruction_was_shown(data):
     last = {(ep.name, c["start"]): e for ep, c, e in ds.items}
     assert all(e == c.get("shown_end", c["end"]) for ep, c, _ in ds.items for e in [last[(ep.name, c["start"])]])
     kinds = ds.kinds()
-    assert len(kinds) == len(ds) and set(kinds) <= {"end", "brake", "turn", "still", "plain"} and "end" in kinds
+    assert len(kinds) == len(ds) and set(kinds) <= {"end", "brake", "go", "turn", "still", "plain"} and "end" in kinds
     for (ep_dir, clip, end), kind in zip(ds.items, kinds):  # completion windows are exactly the done ends
         assert (kind == "end") == (end == clip["end"] and clip["completed"])
 
@@ -75,18 +75,22 @@ def test_the_sampling_pool_repeats_turns_and_ends_and_thins_standing():
     assert pool_of(kinds, cfg) == [0, 1, 1, 1, 2, 5, 6, 6]
     assert pool_of(kinds, TrainConfig(turn_repeat=1, end_repeat=1, still_keep=1)) == list(range(7))
     assert pool_of(["brake", "plain", "brake"], TrainConfig(brake_repeat=2)) == [0, 0, 1, 2, 2]
-    assert pool_of(["brake", "plain"], TrainConfig()) == [0, 1]  # the paper's: no window kind drawn more
+    assert pool_of(["brake", "plain", "go"], TrainConfig(go_repeat=3)) == [0, 1, 2, 2, 2]
+    assert pool_of(["brake", "plain", "go"], TrainConfig()) == [0, 1, 2]  # the paper's: no window kind drawn more
 
 
-def test_a_brake_window_is_one_where_the_moving_expert_slows_down(data):
+def test_brake_and_go_windows_are_where_the_expert_slows_down_and_drives_off(data):
     from langauto import dataset as D
 
     ds = WindowDataset(data, 8, 8, 1024)
-    for (ep_dir, clip, end), kind in zip(ds.items, ds.kinds()):
+    kinds = ds.kinds()
+    for (ep_dir, clip, end), kind in zip(ds.items, kinds):
         meas = D.read_measurements(D.frame_dir(ep_dir, end))
         slowing = meas["speed"] >= 0.5 and (meas["should_brake"] or meas["target_speed"] < 0.5 * meas["speed"])
+        starting = meas["speed"] < 0.5 and meas["target_speed"] >= 1.0
         done = end == clip["end"] and clip["completed"]
         assert (kind == "brake") == (slowing and not done)
+        assert (kind == "go") == (starting and not done)
 
 
 def test_encoder_batches_pair_frames_close_in_time():
