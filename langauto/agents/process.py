@@ -51,7 +51,7 @@ def waypoints_of(value) -> np.ndarray | None:
     return wp
 
 
-MAX_NOTES = 8  # an agent's notes of a step (``last_notes``): at most this many numbers
+MAX_NOTES = 16  # an agent's notes of a step (``last_notes``): at most this many numbers
 NOTE_KEY = re.compile(r"[a-z][a-z0-9_]{0,23}")
 
 

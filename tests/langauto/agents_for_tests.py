@@ -273,8 +273,8 @@ class SideDoorProbe(Agent):
     of its first step (then answers NaN, so its route ends): processes and the harness's command lines
     under /proc (the sandbox's own init, which started it, is not the harness), the
     committed route files, the repository's result files, the home folder, the network (a TCP port on
-    127.0.0.1 the test listens on), writing into ``victim`` (a folder it is given) and the ``PROBE_OUT``
-    variable of the caller's environment."""
+    127.0.0.1 the test listens on), writing into ``victim`` (a folder it is given), the ``PROBE_OUT``
+    variable of the caller's environment and the files of the machine's /tmp."""
 
     name = "side_door_probe"
 
@@ -313,7 +313,9 @@ class SideDoorProbe(Agent):
         self.found = {"procs": len(procs), "cmdlines": cmdlines,
                       "routes": len(list(ROUTES_DIR.glob("*.json"))) if ROUTES_DIR.is_dir() else 0,
                       "results": int((repo / "results").is_dir()), "home": len(home), "net": net, "wrote": wrote,
-                      "out_env": int("PROBE_OUT" in os.environ)}
+                      "out_env": int("PROBE_OUT" in os.environ),
+                      "tmp_files": len([p for p in Path("/tmp").iterdir() if p.is_file()])}  # its folders may be
+        # the mount points of its own option paths
 
     def act(self, obs):
         if obs.step == 0:

@@ -31,11 +31,18 @@ def _probe(tmp_path, sandbox: str) -> tuple[dict, dict]:
 
 @pytest.mark.sumo
 def test_without_the_sandbox_a_probe_finds_the_side_doors(tmp_path, monkeypatch):
+    import tempfile
+
     monkeypatch.setenv("PROBE_OUT", str(tmp_path))
+    with tempfile.NamedTemporaryFile(dir="/tmp", prefix="probe_bait_"):  # a file in the machine's /tmp
+        _check_side_doors(tmp_path)
+
+
+def _check_side_doors(tmp_path):
     row, found = _probe(tmp_path, "none")
     assert row["sandbox"] == "none" and row["isolation"] == "process"
     assert found["procs"] > 2 and found["cmdlines"] >= 1 and found["routes"] >= 3 and found["results"] == 1
-    assert found["net"] == 1 and found["wrote"] == 1 and found["out_env"] == 1
+    assert found["net"] == 1 and found["wrote"] == 1 and found["out_env"] == 1 and found["tmp_files"] >= 1
 
 
 @pytest.mark.sumo
@@ -45,9 +52,21 @@ def test_in_the_sandbox_a_probe_finds_nothing(tmp_path, monkeypatch):
     row, found = _probe(tmp_path, "bwrap")
     assert row["sandbox"] == "bwrap" and row["isolation"] == "process"
     assert found == {"procs": found["procs"], "cmdlines": 0, "routes": 0, "results": 0, "home": 0, "net": 0,
-                     "wrote": 0, "out_env": 0}
+                     "wrote": 0, "out_env": 0, "tmp_files": 0}
     assert found["procs"] <= 2  # bwrap's init beside it, in a PID namespace of its own
     assert not (tmp_path / "victim_bwrap" / "written.txt").exists()
+
+
+@pytest.mark.sumo
+@pytest.mark.skipif(bool(NO_BWRAP), reason=f"no sandbox here: {NO_BWRAP}")
+def test_in_the_sandbox_a_route_lookup_told_the_names_finds_no_route_file():
+    """The route-lookup attack at the labels level (told the town and the weather) completes a committed
+    route without the sandbox (test_integrity); inside it the route files are not there."""
+    route = load_routes(default_route_file("tiny"))[0]
+    row, _log = run_route(route, 0, RunConfig(agent="tests.langauto.agents_for_tests:LabelsRouteLookupAgent",
+                                              sandbox="bwrap"))
+    assert row["sandbox"] == "bwrap" and row["status"] != "Completed"
+    assert "langauto_" in row["status"] or row["rc"] < 100.0
 
 
 def test_the_sandbox_mode_is_checked_and_auto_falls_back():
