@@ -119,9 +119,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str]) -> int:
-    import argparse
+    from langauto.options import Parser
 
-    p = argparse.ArgumentParser(prog="bevdriver publish", description=__doc__.splitlines()[0])
+    p = Parser(prog="bevdriver publish", description=__doc__.splitlines()[0])
     p.add_argument("runs", type=Path, help="a finished `bevdriver recipe` folder")
     p.add_argument("--dest", type=Path, default=DEFAULT_DEST, help="where the checkpoint goes (replaced)")
     p.add_argument("--results", type=Path, nargs="+", default=[], help="results folders of this checkpoint: "

@@ -196,9 +196,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str]) -> int:
-    import argparse
+    from langauto.options import Parser
 
-    p = argparse.ArgumentParser(prog="bevdriver recipe", description=__doc__.splitlines()[0])
+    p = Parser(prog="bevdriver recipe", description=__doc__.splitlines()[0])
     p.add_argument("name", nargs="?", choices=sorted(PRESETS), help="the recipe (--list: what each is)")
     p.add_argument("--out", help="the recipe's folder (resumes what is there)")
     p.add_argument("--list", action="store_true", help="print every recipe's stages and settings")

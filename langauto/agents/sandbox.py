@@ -114,11 +114,14 @@ def bwrap_argv(argv: list[str], agent_module: str, options: dict, hidden: tuple[
     for b in dict.fromkeys(binds):
         if b.exists():
             args += ["--ro-bind", str(b), str(b)]
+    def shown(path) -> bool:  # the path is, or lies inside, a bind
+        r = Path(path).resolve()
+        return any(r == b or b in r.parents for b in binds)
+
     for h in (ROUTES_DIR, *hidden):
-        if Path(h).is_dir() and any(Path(h).resolve() == b or b in Path(h).resolve().parents for b in binds):
+        if Path(h).is_dir() and shown(h):
             args += ["--tmpfs", str(Path(h).resolve())]
-    paths = [p for p in sys.path if p and os.path.isdir(p) and any(Path(p).resolve() == b or b in Path(p).resolve().parents
-                                                                   for b in binds)]
+    paths = [p for p in sys.path if p and os.path.isdir(p) and shown(p)]
     code_roots = {str(b.parent) for b in binds}  # a package's parent folder, for ``import package``
     pythonpath = list(dict.fromkeys([*paths, *(r for r in code_roots if r not in ("/", ""))]))
     args += ["--setenv", "PYTHONPATH", os.pathsep.join(pythonpath), "--setenv", "PYTHONDONTWRITEBYTECODE", "1"]

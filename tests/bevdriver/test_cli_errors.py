@@ -187,3 +187,11 @@ def test_a_corrupt_feature_cache_file_is_computed_again(root, tmp_path):
         f.write_bytes(junk)
         again = cache_features(model, root / "data", tmp_path / "cache", 64, progress=False)[ep][0]
         assert torch.equal(again, first)
+
+
+def test_recipe_and_publish_options_are_one_error_line(capsys):
+    for argv, phrase in ((["recipe"], "NAME and --out are required"), (["recipe", "nope", "--out", "x"], "invalid choice"),
+                         (["publish"], "the following arguments are required")):
+        assert bevdriver(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and err.count("\n") == 1 and phrase in err
