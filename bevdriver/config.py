@@ -132,9 +132,14 @@ class HeadsConfig:
     completion_hidden: int = 64
     w_completion: float = 0.2  # loss = L1(waypoints) + 0.2 CE(completion)
     speed_prior: bool = False  # GRU steps on top of driving on at the current speed (bevdriver.heads)
+    speed_input: bool = True  # the waypoint head reads the ego speed (False: never; needs no speed prior)
     brake: bool = False  # a brake flag head beside them (not the paper's): P(brake now), trained on the expert's brake
     w_brake: float = 0.5  # ... its CE weight in the loss, when there is one
     safety: bool = False  # InterFuser's perception heads on the encoder's tokens for a safety layer (bevdriver.safety)
+
+    def __post_init__(self):
+        if self.speed_prior and not self.speed_input:
+            raise ValueError("heads.speed_prior: needs heads.speed_input (the prior is driving on at the current speed)")
 
 
 @dataclass(frozen=True)

@@ -50,7 +50,8 @@ class BEVDriver(nn.Module):
             d_llm = decoder_of(self.llm).config.hidden_size
             torch.manual_seed(cfg.seed + 4)
             self.proj = nn.Linear(cfg.qformer.hidden, d_llm)
-            self.waypoint_head = WaypointGRU(d_llm, cfg.heads.gru_hidden, cfg.heads.waypoints, cfg.heads.speed_prior)
+            self.waypoint_head = WaypointGRU(d_llm, cfg.heads.gru_hidden, cfg.heads.waypoints, cfg.heads.speed_prior,
+                                             speed_input=cfg.heads.speed_input)
             self.completion_head = FlagHead(d_llm, cfg.heads.completion_hidden)
         self.brake_head: FlagHead | None = None
         if cfg.heads.brake:

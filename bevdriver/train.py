@@ -59,6 +59,8 @@ class TrainConfig:
     #   onto the route's centreline (recorder format 3), pointing back to the lane's centre from wherever the car is
     #   | plan: the expert's own plan at each frame (format 4), which stops where the expert stops
     waypoint_prior: str = "none"  # stages 2-3: none | speed: the GRU head learns the change from driving on at the current speed
+    speed_input: str = "on"  # stages 2-3: on: the waypoint head reads the ego speed (the paper's) | off: never (a new
+    #   head where --init's read it; how fast to go must come from what the model sees)
     max_speed_mps: float = 0.0  # stages 2-3: the checkpoint's controller caps its desired speed here (0: --init's cap, if any)
     brake_weight: float = 0.0  # stages 2-3: > 0 adds the brake flag (not the paper's): CE on the expert's brake x this
     #   (a checkpoint that has the flag keeps training it at its own w_brake when this is 0)
@@ -101,10 +103,13 @@ class TrainConfig:
                 raise ValueError(f"{name}: expected a finite value >= 0, got {getattr(self, name)}")
         for name, choices in (("lateral_loss", ("l1", "l2")), ("longitudinal_loss", ("l1", "l2")),
                               ("waypoint_prior", ("none", "speed")), ("waypoint_target", D.WAYPOINT_TARGETS),
+                              ("speed_input", ("on", "off")),
                               ("llm_train", ("lora", "full")),
                               ("qformer", ("query", "all"))):
             if getattr(self, name) not in choices:
                 raise ValueError(f"{name}: expected {' or '.join(choices)}, got {getattr(self, name)!r}")
+        if self.speed_input == "off" and self.waypoint_prior == "speed":
+            raise ValueError("waypoint_prior: speed needs speed_input on (the prior is driving on at the current speed)")
         if self.brake_only and (self.brake_weight <= 0 or self.stage == "encoder"):
             raise ValueError("brake_only: needs brake_weight > 0 (the flag it fits) and stage 2 or 3")
         if self.history > 40:
@@ -383,6 +388,16 @@ def build(cfg: TrainConfig, init: str | None):
         model = BEVDriver(mcfg)
     if cfg.stage == "encoder":  # from a preset or --init: this run's lane weight (a pre-training head, built below)
         model.cfg = dataclasses.replace(model.cfg, pretrain=dataclasses.replace(model.cfg.pretrain, w_lane=cfg.lane_weight))
+    if cfg.stage != "encoder" and (cfg.speed_input == "on") != model.cfg.heads.speed_input:
+        # a new waypoint head that reads the speed or not (one trained on the other cannot just be switched over)
+        from bevdriver.heads import WaypointGRU
+
+        hc = dataclasses.replace(model.cfg.heads, speed_input=cfg.speed_input == "on", speed_prior=False)
+        model.cfg = dataclasses.replace(model.cfg, heads=hc)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed + 4)
+            model.waypoint_head = WaypointGRU(model.waypoint_head.init.in_features - 1, hc.gru_hidden, hc.waypoints,
+                                              speed_input=hc.speed_input)
     if cfg.stage != "encoder" and cfg.waypoint_prior == "speed" and not model.cfg.heads.speed_prior:
         # the head (untrained after stage 1) is switched over here; the checkpoint's config keeps it
         model.cfg = dataclasses.replace(model.cfg, heads=dataclasses.replace(model.cfg.heads, speed_prior=True))

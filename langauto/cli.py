@@ -397,7 +397,7 @@ def _run(args) -> int:
                     agent_step_timeout_s=args.agent_step_timeout_s,
                     agent_first_step_timeout_s=args.agent_first_step_timeout_s, episode_logs=args.episode_logs,
                     route_seed=args.route_seed, video_dir=str(Path(args.out) / "videos") if args.video else "",
-                    sandbox=_sandbox(args.sandbox, args.agent))
+                    sandbox=_sandbox(args.sandbox, args.agent), scenarios=args.scenarios == "on")
     if not args.address and pending_runs(routes, cfg.reps, Path(args.out)):  # before any route runs (a cluster's
         trained_on = check_agent_starts(cfg)  # workers, not this machine, start it there; a finished run resumes
         if trained_on and args.rig and args.rig != trained_on and not args.rig_override:  # with none)
@@ -578,6 +578,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--scenario", nargs="+", metavar="FILE",
                      help="scenario files (or folders of them, e.g. sumo_scenarios/library/) driven as benchmark "
                      "routes: each its own ego route, traffic and events, with generated instructions; a row each")
+    run.add_argument("--scenarios", choices=("on", "off"), default="on",
+                     help="the routes' scenario events (walkers and cyclists stepping out, a leader braking, a "
+                     "red-light runner, a cut-in: docs/benchmark.md); off: traffic and walkers only. Rows say which")
     run.add_argument("--sandbox", choices=("auto", "bwrap", "none"), default="auto",
                      help="run the agent's process in bubblewrap (its own PID namespace, no network, a private /tmp, "
                      "read-only code and its own files only); auto: where bwrap works here")

@@ -68,6 +68,7 @@ class RouteResult:
     following: dict = field(default_factory=dict)  # family -> [reached, carried out]
     events: list = field(default_factory=list)
     notices: dict = field(default_factory=dict)  # notice kind -> [shown, then in contact with the event's actor]
+    fired: dict = field(default_factory=dict)  # scenario event kind -> times it fired (jaywalkers too)
 
     def as_dict(self) -> dict:
         return {"ds": round(self.ds, 3), "rc": round(self.rc, 3), "is": round(self.is_, 4), "status": self.status,
@@ -76,7 +77,7 @@ class RouteResult:
                 "per_km": {k: round(v, 3) for k, v in self.per_km.items()},
                 "misleading_shown": self.misleading_shown, "misleading_complied": self.misleading_complied,
                 "controls_clamped": self.controls_clamped, "following": self.following,
-                "collision_classes": self.collision_classes, "notices": self.notices}
+                "collision_classes": self.collision_classes, "notices": self.notices, "fired": self.fired}
 
 
 def passed_waypoints(waypoints: np.ndarray, xy: np.ndarray, start: int = 0) -> int:
@@ -277,6 +278,15 @@ def notices(log: EpisodeLog) -> dict[str, list[int]]:
     return dict(sorted(out.items()))
 
 
+def fired(log: EpisodeLog) -> dict[str, int]:
+    """Per scenario event kind, how often it fired (the episode log's per-step ``events``)."""
+    out: dict[str, int] = {}
+    for s in log.steps:
+        for ev in s.events:
+            out[str(ev.get("kind", ""))] = out.get(str(ev.get("kind", "")), 0) + 1
+    return dict(sorted(out.items()))
+
+
 def evaluate(log: EpisodeLog) -> RouteResult:
     rc = 100.0 if log.termination == "completed" else route_completion(log)
     found = infractions(log)
@@ -298,7 +308,7 @@ def evaluate(log: EpisodeLog) -> RouteResult:
     return RouteResult(rc, is_, rc * is_, status_of(log), counts, off, distance, len(log.steps) * log.dt_s,
                        {k: v / km for k, v in counts.items()}, shown, complied, controls_clamped(log),
                        dict(sorted(classes.items())), instruction_following(log),
-                       [{"kind": i.kind, "step": i.step, "other": i.other} for i in found], notices(log))
+                       [{"kind": i.kind, "step": i.step, "other": i.other} for i in found], notices(log), fired(log))
 
 
 class RunningScore:

@@ -43,6 +43,11 @@ def sandbox_of(row: dict) -> str:
     return str(row.get("sandbox", "none"))
 
 
+def scenarios_of(row: dict) -> str:
+    """Whether a row's route had its scenario events on (rows from before the events say nothing and had none)."""
+    return str(row.get("scenarios", "off"))
+
+
 def summarise(rows: list[dict]) -> list[dict]:
     """One line per (access level, tier, town), per tier over all towns, and overall: rows of different
     access levels never share a line."""
@@ -81,7 +86,10 @@ def summarise(rows: list[dict]) -> list[dict]:
         for kind in sorted({k for r in rs for k in r.get("notices", {})}):  # shown, then in contact with its actor
             line[f"notices_{kind}"] = sum(r.get("notices", {}).get(kind, [0, 0])[0] for r in rs)
             line[f"notices_{kind}_contact"] = sum(r.get("notices", {}).get(kind, [0, 0])[1] for r in rs)
+        for kind in sorted({k for r in rs for k in r.get("fired", {})}):  # scenario events that fired
+            line[f"fired_{kind}"] = sum(r.get("fired", {}).get(kind, 0) for r in rs)
         line["sandbox"] = "/".join(sorted({sandbox_of(r) for r in rs}))
+        line["scenarios"] = "/".join(sorted({scenarios_of(r) for r in rs}))
         line["completed"] = sum(1 for r in rs if r["status"] == "Completed")
         line["failed"] = len(rs) - line["completed"]
         out.append(line)
@@ -90,8 +98,8 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 def markdown(summary: list[dict], title: str = "LangAuto-SUMO results") -> str:
     head = ("| access | tier | town | routes x reps | DS | RC | IS | ped | veh | layout | red | stop | infr./km | "
-            "misleading ok | following | done | sandbox |")
-    lines = [f"# {title}", "", head, "|" + "---|" * 17]
+            "misleading ok | following | done | sandbox | events |")
+    lines = [f"# {title}", "", head, "|" + "---|" * 18]
     for s in summary:
         per_km = sum(s[f"{k}_per_km"] for k in INFRACTIONS)
         mis = "n/a" if math.isnan(s["misleading_compliance"]) else f"{100 * s['misleading_compliance']:.0f}%"
@@ -100,13 +108,14 @@ def markdown(summary: list[dict], title: str = "LangAuto-SUMO results") -> str:
                      f"{s['DS']:.1f} ± {s['DS_ci95']:.1f} | {s['RC']:.1f} ± {s['RC_ci95']:.1f} | "
                      f"{s['IS']:.3f} ± {s['IS_ci95']:.3f} | {s['collision_pedestrian']} | {s['collision_vehicle']} | "
                      f"{s['collision_layout']} | {s['red_light']} | {s['stop_sign']} | {per_km:.2f} | {mis} | {fol} | "
-                     f"{s['completed']}/{s['completed'] + s['failed']} | {s['sandbox']} |")
+                     f"{s['completed']}/{s['completed'] + s['failed']} | {s['sandbox']} | {s['scenarios']} |")
     lines += ["", "DS, RC in percent, IS in 0..1: mean over repetitions ± half-width of the 95 % interval "
                   "(Student t over repetitions; 0 with one repetition). Infractions are counts over all "
                   "routes and repetitions. access: the agent's access level (sensors, labels, privileged); only "
                   "sensors rows are leaderboard rows. following: genuine navigation instructions carried out where "
                   "they asked, of those reached (per instruction family in summary.csv). sandbox: what held the agent "
-                  "(bwrap; none: a plain process, which can read its user's files; in-process: ours)."]
+                  "(bwrap; none: a plain process, which can read its user's files; in-process: ours). events: the "
+                  "routes' scenario events on or off (how often each kind fired: fired_* in summary.csv)."]
     return "\n".join(lines) + "\n"
 
 
@@ -119,7 +128,7 @@ def table(runs: list[tuple[str, list[dict]]], by: str = "tier") -> str:
     if by not in LEVELS:
         raise ValueError(f"by {by!r}: expected one of {', '.join(LEVELS)}")
     lines = ["| agent | access | tier | town | routes x reps | DS | RC | IS | ped | veh | layout | red | stop | "
-             "infr./km | done | sandbox |", "|" + "---|" * 16]
+             "infr./km | done | sandbox | events |", "|" + "---|" * 17]
     for name, rows in runs:
         for s in summarise(rows):
             keep = {"tier": s["tier"] != "all" and s["town"] == "all", "town": s["tier"] != "all" and s["town"] != "all",
@@ -131,7 +140,8 @@ def table(runs: list[tuple[str, list[dict]]], by: str = "tier") -> str:
                          f"{s['DS']:.1f} ± {s['DS_ci95']:.1f} | {s['RC']:.1f} ± {s['RC_ci95']:.1f} | "
                          f"{s['IS']:.3f} ± {s['IS_ci95']:.3f} | {s['collision_pedestrian']} | "
                          f"{s['collision_vehicle']} | {s['collision_layout']} | {s['red_light']} | {s['stop_sign']} | "
-                         f"{per_km:.2f} | {s['completed']}/{s['completed'] + s['failed']} | {s['sandbox']} |")
+                         f"{per_km:.2f} | {s['completed']}/{s['completed'] + s['failed']} | {s['sandbox']} | "
+                         f"{s['scenarios']} |")
     return "\n".join(lines) + "\n"
 
 

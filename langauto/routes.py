@@ -18,6 +18,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from langauto.route_events import check_route_events, place_events
+from sumo_scenarios.scenario import event_from_dict, event_to_dict
 from sumo_scenarios.weather import HELD_OUT, WEATHERS, training_weathers
 from towns import TOWN_NAMES, BuildError, check_map_ref, map_label, resolve_net
 from towns.netfile import edge_infos, edge_kind, junction_info
@@ -57,6 +59,7 @@ class Route:
     manoeuvres: tuple[Manoeuvre, ...]
     scenario: str = ""  # a scenario file driven as this route (``langauto run --scenario``): its own ego
     #   route, traffic, walkers and events; ``edges`` and the span then come from the World at the start
+    events: tuple = ()  # scenario events along the route (sumo_scenarios.scenario events; langauto.route_events)
 
     @property
     def length_m(self) -> float:
@@ -70,6 +73,9 @@ class Route:
         d["length_m"] = round(self.length_m, 1)
         if not self.scenario:
             del d["scenario"]
+        d["events"] = [event_to_dict(ev) for ev in self.events]
+        if not self.events:
+            del d["events"]
         return d
 
     @classmethod
@@ -81,7 +87,7 @@ class Route:
         rid = d.get("id", "?")
         if unknown:
             raise ValueError(f"{source}: route {rid}: unknown keys {sorted(unknown)}")
-        edges, mans, scenario = d.get("edges"), d.get("manoeuvres", []), d.get("scenario", "")
+        edges, mans, scenario, events = d.get("edges"), d.get("manoeuvres", []), d.get("scenario", ""), d.get("events", [])
         if not isinstance(scenario, str):
             raise ValueError(f"{source}: route {rid}: 'scenario' must be a scenario file's path")
         if not isinstance(edges, list) or not (edges or scenario) or not all(isinstance(e, str) for e in edges):
@@ -91,6 +97,9 @@ class Route:
         for key in ("id", "town", "tier", "weather"):
             if not isinstance(d.get(key), str) or not d[key]:
                 raise ValueError(f"{source}: route {rid}: {key!r} must be a non-empty string")
+        if not isinstance(events, list):
+            raise ValueError(f"{source}: route {rid}: 'events' must be a list of event objects")
+        evs = tuple(event_from_dict(ev, f"{source}: route {rid}", f"events[{i}]") for i, ev in enumerate(events))
         try:
             man = tuple(Manoeuvre(**m) for m in mans)
             start, end = float(d["start_s_m"]), float(d["end_s_m"])
@@ -98,7 +107,7 @@ class Route:
             raise ValueError(f"{source}: route {rid}: {type(exc).__name__}: {exc}") from None
         if not (math.isfinite(start) and math.isfinite(end) and 0 <= start and (start < end or scenario)):
             raise ValueError(f"{source}: route {rid}: expected 0 <= start_s_m < end_s_m, got {start}, {end}")
-        return cls(d["id"], d["town"], d["tier"], tuple(edges), start, end, d["weather"], man, scenario)
+        return cls(d["id"], d["town"], d["tier"], tuple(edges), start, end, d["weather"], man, scenario, evs)
 
 
 def scenario_task(path: Path) -> Route:
@@ -243,7 +252,9 @@ def generate(town: str, tier: str, count: int, seed: int, weathers: tuple[str, .
         if not real:
             continue  # every route carries at least one junction or lane change
         rid = f"{prefix}{map_label(town)}_{tier}_{len(routes):02d}"  # a map file: its safe name, never its path
-        routes.append(Route(rid, town, tier, edges, round(start, 2), round(end, 2), rng.choice(weathers), mans))
+        start, end = round(start, 2), round(end, 2)
+        events = place_events(files.net, edges, start, end, tier, f"{seed}:{rid}")  # its own rng: routes unchanged
+        routes.append(Route(rid, town, tier, edges, start, end, rng.choice(weathers), mans, events=events))
     if len(routes) < count:
         raise RuntimeError(f"could only make {len(routes)} of {count} {tier} routes in {town}")
     return routes
@@ -332,6 +343,9 @@ def load_routes(path: Path) -> list[Route]:
         if not _SAFE_ID.fullmatch(r.id):
             raise ValueError(f"{path}: route {r.id!r}: ids may hold letters, digits, '_', '-' and '.' only "
                              "(they name output files)")
+        why = check_route_events(resolve_net(r.town).net, r.edges, r.start_s_m, r.end_s_m, r.events) if r.events else None
+        if why:
+            raise ValueError(f"{path}: route {r.id}: {why}")
         seen.add(r.id)
     return routes
 

@@ -38,6 +38,8 @@ TIMING_FIELDS = ("wall_s", "steps_per_s")
 # settings that do not change a score: a folder may be resumed with other values
 UNSCORED = ("reps", "record_dir", "wall_timeout_s", "episode_logs", "agent_step_timeout_s",
             "agent_first_step_timeout_s", "video_dir")
+# fields added since runs were first recorded whose value in those runs was not today's default
+BEFORE_FIELDS = {"scenarios": False}  # no route had events then
 
 
 @dataclass(frozen=True)
@@ -61,6 +63,7 @@ class RunConfig:
     #   route_seed_drawn holds it once the run has ended)
     video_dir: str = ""  # write one MP4 per route and repetition here (langauto/video.py)
     sandbox: str = "none"  # bwrap: every agent behind the process boundary runs in bubblewrap (langauto.agents.sandbox)
+    scenarios: bool = True  # the routes' scenario events (langauto.route_events) fire; False: traffic and walkers only
 
     def __post_init__(self):
         if self.reps < 1 or self.traffic_scale < 0 or self.pedestrians < 0:
@@ -90,7 +93,8 @@ def scenario_for(route: Route, rep: int, cfg: RunConfig) -> Scenario:
     vehicles = int(round(LMDRIVE_VEHICLES.get(route.town, 100) * cfg.traffic_scale))
     return Scenario(name=route.id, town=route.town, seed=seed, duration_s=timeout_s(route.length_m) + 1.0,
                     weather=route.weather, ego=EgoSpec(route=route.edges), traffic=TrafficSpec(vehicles=vehicles),
-                    pedestrians=PedestrianSpec(count=cfg.pedestrians), source=f"route {route.id}")
+                    pedestrians=PedestrianSpec(count=cfg.pedestrians), events=route.events if cfg.scenarios else (),
+                    source=f"route {route.id}")
 
 
 def row_meta(route: Route, rep: int, cfg: RunConfig, access: str, isolation: str,
@@ -102,7 +106,8 @@ def row_meta(route: Route, rep: int, cfg: RunConfig, access: str, isolation: str
     return {"route_id": route.id, "town": route.town, "tier": route.tier, "rep": rep,
             "seed": route_seed(cfg.seed, route.id, rep), "agent": cfg.agent, "access": access,
             "isolation": isolation, "sandbox": sandbox, "weather": route.weather, "route_length_m": round(route.length_m, 1),
-            "route_seed": cfg.route_seed, "commit": code_commit(), "agent_provenance": dict(provenance or {})}
+            "route_seed": cfg.route_seed, "commit": code_commit(), "agent_provenance": dict(provenance or {}),
+            "scenarios": "on" if cfg.scenarios else "off"}
 
 
 def row_of(log: EpisodeLog, meta: dict, end: dict) -> dict:
@@ -169,12 +174,13 @@ class RecorderHook:
         self.recorder.close()
 
 
-def scenario_of_file(route: Route, rep: int) -> Scenario:
+def scenario_of_file(route: Route, rep: int, scenarios: bool = True) -> Scenario:
     """A scenario-file route's Scenario for repetition ``rep``: the file as written for rep 0, another
-    seed (traffic, walkers, jaywalkers) for each later one."""
+    seed (traffic, walkers, jaywalkers) for each later one; without its events where ``scenarios`` is off."""
     from sumo_scenarios.scenario import load_scenario
 
     sc = load_scenario(route.scenario)
+    sc = sc if scenarios else dataclasses.replace(sc, events=())
     return sc if rep == 0 else dataclasses.replace(sc, seed=route_seed(sc.seed, route.id, rep))
 
 
@@ -191,7 +197,7 @@ def run_route(route: Route, rep: int, cfg: RunConfig, log_path: Path | None = No
     The log is written to ``log_path`` as the route runs (plain JSONL; a temporary file if none is
     given). The agent runs behind the process boundary unless it is one of ours (expert, baseline).
     """
-    sc = scenario_of_file(route, rep) if route.scenario else scenario_for(route, rep, cfg)
+    sc = scenario_of_file(route, rep, cfg.scenarios) if route.scenario else scenario_for(route, rep, cfg)
     t0 = time.perf_counter()
     tmp = None
     if log_path is None:
@@ -334,7 +340,7 @@ def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: i
         if not isinstance(before, dict):
             raise ValueError(f"{config}: expected an object with a 'run' object (a run's config.json)")
         # a field added since the folder's run began counts as its default there
-        before = {k: v for k, v in {**RunConfig().to_dict(), **before}.items() if k not in UNSCORED}
+        before = {k: v for k, v in {**RunConfig().to_dict(), **BEFORE_FIELDS, **before}.items() if k not in UNSCORED}
         if before != scored:
             changed = sorted(k for k in set(before) | set(scored) if before.get(k) != scored.get(k))
             raise ValueError(f"{out_dir} holds results of another configuration (differs in {', '.join(changed)}): "

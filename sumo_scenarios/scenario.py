@@ -325,6 +325,17 @@ def _event(table, source: str, where: str) -> Event:
     return _build(EVENT_KINDS[kind], {k: v for k, v in table.items() if k != "kind"}, source, where)
 
 
+def event_from_dict(table, source: str, where: str = "event") -> Event:
+    """An event from its table (a scenario file's ``[[events]]`` entry, a route file's ``events`` item):
+    ``kind`` and the kind's fields, checked; ScenarioError otherwise."""
+    return _event(table, source, where)
+
+
+def event_to_dict(ev: Event) -> dict:
+    """The table :func:`event_from_dict` reads back: ``kind`` first, then every field."""
+    return {"kind": ev.kind, **dataclasses.asdict(ev)}
+
+
 TOP_KEYS = ("name", "town", "net", "seed", "duration_s", "weather", "ego", "traffic", "pedestrians", "events")
 
 
@@ -408,6 +419,9 @@ def check_against_net(sc: Scenario, edges: dict) -> None:
             if pos > room:
                 raise ScenarioError(sc.source, f"{where}.pos_m", f"a position in [0, {max(room, 0.0):.1f}] m on {edge} "
                                     f"(its length {info.length_m:.1f} m less ahead_m and 10 m)", pos)
+
+
+LEADER_ROOM_M = 4.45 + 2.45 + 4.6 + 1.0  # a leader's route metres beside its gap: the ego's default start, front, its length
 
 
 def check_network(sc: Scenario, net_path: Path) -> Scenario:
@@ -507,9 +521,10 @@ def check_network(sc: Scenario, net_path: Path) -> Scenario:
             in_time(i, f"{where}.trigger_distance_m", reach(i, "runner's junction", jx, jy, ev.trigger_distance_m),
                     ev.trigger_distance_m)
         elif isinstance(ev, LeaderBrake):
-            need = ev.gap_m + 4.9 + 1.0  # the leader's rear at gap_m ahead of the ego's front (EgoParams length)
+            # the leader's rear gap_m ahead of the ego's front (the ego's start, half its length, the leader's)
+            need = ev.gap_m + LEADER_ROOM_M
             if need > route_m:
-                raise ScenarioError(src, f"{where}.gap_m", f"a gap in (0, {max(route_m - 5.9, 0.0):.0f}] m (the "
+                raise ScenarioError(src, f"{where}.gap_m", f"a gap in (0, {max(route_m - LEADER_ROOM_M, 0.0):.0f}] m (the "
                                     f"ego's route is {route_m:.0f} m long)", ev.gap_m)
             if ev.trigger_time_s >= sc.duration_s:
                 raise ScenarioError(src, f"{where}.trigger_time_s", f"a time in [0, {sc.duration_s:g}) s (before "

@@ -129,3 +129,15 @@ def point_on(shape, pos_m: float) -> tuple[float, float, float]:
 def point_on_edge(path: Path, edge_id: str, pos_m: float) -> tuple[float, float, float]:
     """(x, y, yaw) at ``pos_m`` along lane 0 of ``edge_id`` (world frame, metres, radians)."""
     return point_on(read_net(path).getEdge(edge_id).getLanes()[0].getShape(), pos_m)
+
+
+def crossing_midpoint(path: Path, edge_id: str, pos_m: float) -> tuple[float, float]:
+    """The middle of the line a scripted crosser walks across ``edge_id`` at ``pos_m`` (the World's
+    ``crossing_line``: from 1.5 m beyond the right kerb to beyond the far side), world frame, metres."""
+    import math
+
+    lanes = read_net(path).getEdge(edge_id).getLanes()
+    width = sum(ln.getWidth() for ln in lanes)
+    x, y, yaw = point_on(lanes[0].getShape(), pos_m)
+    off = lanes[0].getWidth() / 2 - width  # from lane 0's centre, along its right-hand normal
+    return x + math.sin(yaw) * off, y - math.cos(yaw) * off

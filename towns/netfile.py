@@ -141,6 +141,21 @@ def junction_info(path: Path, node_id: str) -> dict:
     return {"type": node.getType(), "legs": len(legs), "ring": ring}
 
 
+def approaches(path: Path, node_id: str) -> tuple[tuple[str, float], ...]:
+    """The normal edges with a driving lane that end at ``node_id``: (edge id, heading of their last
+    metres in radians, world frame), sorted by id."""
+    import math
+
+    out = []
+    for e in read_net(path).getNode(node_id).getIncoming():
+        if e.getFunction() != "" or not any(ln.allows("passenger") for ln in e.getLanes()):
+            continue
+        shape = e.getLanes()[0].getShape()
+        (ax, ay), (bx, by) = shape[-2][:2], shape[-1][:2]
+        out.append((e.getID(), math.atan2(by - ay, bx - ax)))
+    return tuple(sorted(out))
+
+
 def edge_kind(path: Path, edge_id: str) -> str:
     return read_net(path).getEdge(edge_id).getType() or ""
 

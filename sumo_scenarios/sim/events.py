@@ -1,7 +1,7 @@
 """Scenario events driven through libsumo: crossings, red-light runners, brake, blockers, cut-ins.
 
 Each event gets ``setup`` once after the ego is in and ``tick`` every step; it talks to
-the World only through ``world.motion``, ``world.route``, ``world.params``,
+the World only through ``world.motion``, ``world.route``, ``world.plan``, ``world.ego_start_s_m``, ``world.params``,
 ``world.spawn_crosser``, ``world.crossing_line``, ``world.on_insert`` and ``world.fire``.
 """
 
@@ -15,6 +15,8 @@ import libsumo
 from sumo_scenarios.scenario import BlockedLane, CutIn, LeaderBrake, RedLightRunner, SuddenCrossing
 from sumo_scenarios.sim.common import EGO_ID
 from towns.lanes import point_on
+
+LEADER_LENGTH_M = 4.6  # the scripted car (sumo_scenarios.demand.SCRIPTED_TYPES)
 
 if TYPE_CHECKING:
     from sumo_scenarios.sim.world import World
@@ -78,15 +80,27 @@ class _RedLightRunner(_Event):
 class _LeaderBrake(_Event):
     def setup(self, world: World) -> None:
         sp: LeaderBrake = self.spec
-        s_m = sp.gap_m + world.params.length_m
-        idx, pos = 0, s_m
-        while idx < len(world.route) - 1 and pos > libsumo.lane.getLength(f"{world.route[idx]}_0") - 1.0:
-            pos -= libsumo.lane.getLength(f"{world.route[idx]}_0")
-            idx += 1
+        # the leader's front: gap_m ahead of the ego's front, plus its own length (route metres)
+        s_m = world.ego_start_s_m + world.params.length_m / 2 + sp.gap_m + LEADER_LENGTH_M
+        starts: dict[str, float] = {}  # route metres where the route enters each edge
+        for st in world.plan.steps:
+            if st.kind == "lane":
+                starts.setdefault(st.edge_id, st.start_s_m)
+        edge, pos = world.route[0], s_m
+        for e, s0 in starts.items():
+            if s0 > s_m:  # s_m lies before this edge: on the last one, or inside the junction before this one
+                if pos > libsumo.lane.getLength(f"{edge}_0") - 1.0:
+                    edge, pos = e, LEADER_LENGTH_M
+                break
+            edge, pos = e, s_m - s0
+        idx = world.route.index(edge)
+        pos = min(pos, libsumo.lane.getLength(f"{edge}_0") - 1.0)
+        lane = next((str(st.lane_index) for st in reversed(world.plan.steps) if st.kind == "lane"
+                     and st.edge_id == edge and st.start_s_m <= starts[edge] + pos), "best")  # the ego's lane there
         self.aid = f"leader{self.index}"
         libsumo.route.add(f"r_{self.aid}", list(world.route[idx:]))
         libsumo.vehicle.add(self.aid, f"r_{self.aid}", typeID="scripted_car", depart="now",
-                            departPos=f"{max(0.0, pos):.1f}", departLane="best")
+                            departPos=f"{max(0.0, pos):.1f}", departLane=lane)
         libsumo.vehicle.setMaxSpeed(self.aid, 8.0)
         self.release_t = None
 

@@ -193,6 +193,24 @@ def test_speed_prior_head_starts_at_constant_speed_and_learns_the_change():
     assert not plain.speed_prior and not torch.allclose(plain(feat, speed), expected)
 
 
+def test_a_head_without_the_speed_input_never_sees_the_speed():
+    from bevdriver.config import HeadsConfig
+    from bevdriver.heads import WaypointGRU
+
+    torch.manual_seed(0)
+    blind = WaypointGRU(16, hidden=8, waypoints=5, speed_input=False)
+    feat = torch.randn(3, 16)
+    assert torch.equal(blind(feat, torch.tensor([0.0, 4.0, 10.0])), blind(feat, torch.zeros(3)))
+    seeing = WaypointGRU(16, hidden=8, waypoints=5)
+    assert not torch.equal(seeing(feat, torch.tensor([0.0, 4.0, 10.0])), seeing(feat, torch.zeros(3)))
+    with pytest.raises(ValueError, match="speed_input"):
+        WaypointGRU(16, speed_prior=True, speed_input=False)
+    with pytest.raises(ValueError, match="speed_input"):
+        blind.use_speed_prior()
+    with pytest.raises(ValueError, match="speed_input"):
+        HeadsConfig(speed_prior=True, speed_input=False)
+
+
 def test_the_brake_flag_head_is_optional_seeded_and_trained_by_its_own_term():
     plain = BEVDriver(TINY)
     assert plain.brake_head is None and "brake_head" not in parameter_counts(plain)

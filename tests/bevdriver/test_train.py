@@ -232,6 +232,22 @@ def test_pipeline_keeps_the_speed_prior_and_the_speed_cap_in_the_checkpoint(data
     assert not load_checkpoint(encoder_run[1])[0].waypoint_head.speed_prior  # stage 1's checkpoint: without
 
 
+def test_pipeline_without_the_speed_input_gets_a_new_head_that_never_reads_it(data, encoder_run, tmp_path):
+    prior = train(TrainConfig(stage="pipeline", steps=2, save_every=100, waypoint_prior="speed", **SMALL), data,
+                  tmp_path / "prior", init=str(encoder_run[1]), progress=False)
+    cfg = TrainConfig(stage="pipeline", steps=2, save_every=100, speed_input="off", **SMALL)
+    ckpt = train(cfg, data, tmp_path / "blind", init=str(prior), progress=False)
+    model, _meta = load_checkpoint(ckpt)
+    assert not model.cfg.heads.speed_input and not model.cfg.heads.speed_prior
+    head = model.waypoint_head
+    feat = torch.randn(2, head.init.in_features - 1)
+    assert torch.equal(head(feat, torch.tensor([0.0, 6.0])), head(feat, torch.zeros(2)))
+    with pytest.raises(ValueError, match="speed_input"):
+        TrainConfig(stage="pipeline", speed_input="off", waypoint_prior="speed")
+    with pytest.raises(ValueError, match="speed_input"):
+        TrainConfig(stage="pipeline", speed_input="none")
+
+
 def test_pipeline_with_the_brake_flag_trains_it_and_the_agent_reads_it(data, encoder_run, tmp_path):
     cfg = TrainConfig(stage="pipeline", steps=2, save_every=100, brake_weight=0.5, **SMALL)
     ckpt = train(cfg, data, tmp_path, init=str(encoder_run[1]), progress=False)

@@ -197,3 +197,14 @@ def test_notices_are_counted_per_kind_with_contacts_with_the_actor_that_raised_t
     assert notices(log) == {"abrupt_stop": [1, 0], "light_red": [1, 0], "pedestrian": [2, 1]}
     assert evaluate(log).as_dict()["notices"] == notices(log)
     assert notices(log_of([0.5 * k for k in range(10)])) == {}
+
+
+def test_fired_counts_each_scenario_event_kind_from_the_log():
+    from langauto.metrics import fired
+
+    per = {2: {"events": ({"kind": "sudden_crossing", "actor": "w1"},)},
+           9: {"events": ({"kind": "cut_in", "actor": "c"}, {"kind": "sudden_crossing", "actor": "w2"})}}
+    log = log_of([0.5 * k for k in range(20)], per_step=per)
+    assert fired(log) == {"cut_in": 1, "sudden_crossing": 2}
+    assert evaluate(log).as_dict()["fired"] == fired(log)
+    assert fired(log_of([0.5 * k for k in range(10)])) == {}
