@@ -117,7 +117,7 @@ class BEVDriver(nn.Module):
 
     @property
     def device(self) -> torch.device:
-        return self.proj.weight.device
+        return next(self.encoder.parameters()).device  # (proj may be a quantized module, without .weight)
 
     def encode(self, rgb: torch.Tensor, lidar: torch.Tensor) -> torch.Tensor:
         """rgb (N, 4, 3, H, W) uint8, lidar (N, P, 4) -> BEV tokens (N, G*G + 2, d_enc)."""

@@ -408,7 +408,8 @@ def _run(args) -> int:
             cfg = dataclasses.replace(cfg, rig=trained_on)
     rows = run_benchmark(routes, cfg, Path(args.out), workers=args.workers, progress=not args.quiet,
                          backend=args.backend, address=args.address, drawn_seed=drawn)
-    paths = write_reports(rows, Path(args.out), f"LangAuto-SUMO: {args.agent}, {', '.join(args.tier)}")
+    tiers = "scenario files" if args.scenario else ", ".join(args.tier)
+    paths = write_reports(rows, Path(args.out), f"LangAuto-SUMO: {args.agent}, {tiers}")
     print(paths["md"].read_text())
     print("wrote " + ", ".join(str(p) for p in [Path(args.out) / "results.jsonl", *paths.values()]))
     return 0

@@ -37,7 +37,7 @@ from sumo_scenarios.ego import Control
 from sumo_scenarios.sim import DT_S, World, WorldState
 from towns.lanes import net_geometry
 from towns.netfile import edge_infos
-from towns.routing import directions_from
+from towns.routing import directions_from, passing_spans
 
 PARTS = ("instruction", "render", "agent", "labeller", "world", "log")  # the keys of Rollout.timings
 
@@ -107,7 +107,7 @@ def route_frame(world: World, route: Route) -> RouteFrame:
     spans = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "junction")
     changes = tuple((s.start_s_m, s.end_s_m) for s in world.plan.steps if s.kind == "change")
     plan = RoutePlan(route.id, route.length_m, path, route.start_s_m, route.end_s_m, spans,
-                     tuple(float(wp_s[k]) for k in lines), changes)
+                     tuple(float(wp_s[k]) for k in lines), changes, passing_spans(world.files.net, world.plan))
     return RouteFrame(waypoints, wp_s, lines, plan)
 
 
@@ -175,8 +175,10 @@ def checked_control(sent) -> Control:
 
 
 def step_record(st: WorldState, shown: Shown, sent, control: Control, waypoints: np.ndarray, passed: int,
-                notes: dict | None = None) -> StepRecord:
-    """The episode log's line for a step: ``st`` the state after it, ``passed`` the progress there."""
+                notes: dict | None = None, earlier_events=()) -> StepRecord:
+    """The episode log's line for a step: ``st`` the state after it, ``passed`` the progress there;
+    ``earlier_events`` fired before the step (the start state's, in the first line: a blocked lane stands
+    from the start)."""
     xy = np.array([st.ego.x_m, st.ego.y_m])
     return StepRecord(
         st.step, st.ego.x_m, st.ego.y_m, st.ego.speed_mps, st.ego.edge_id, st.ego.on_road,
@@ -184,7 +186,7 @@ def step_record(st: WorldState, shown: Shown, sent, control: Control, waypoints:
         tuple(lp.tls_id for lp in st.red_lights_crossed), shown.id, shown.misleading_index,
         _lateral(waypoints, passed, xy), st.ego.yaw_rad, tuple(sent), (control.steer, control.throttle, control.brake),
         shown.text, shown.notice, shown.nav_index, st.time_s, dict(notes or {}), shown.notice_id,
-        tuple({"kind": ev.kind, "actor": ev.actor_id} for ev in st.events))
+        tuple({"kind": ev.kind, "actor": ev.actor_id} for ev in (*earlier_events, *st.events)))
 
 
 def route_end(waypoints: np.ndarray, passed: int, rec: StepRecord, slow_steps: int) -> str:
@@ -267,7 +269,8 @@ class Rollout:
         t1 = time.perf_counter()
         wp = self.course.framed.waypoints
         self.passed = passed_waypoints(wp, np.array([self.state.ego.x_m, self.state.ego.y_m]), self.passed)
-        rec = step_record(self.state, self.shown, sent, control, wp, self.passed, notes)
+        rec = step_record(self.state, self.shown, sent, control, wp, self.passed, notes,
+                          before.events if self.step_index == 0 else ())
         self.log.steps.append(rec)
         self.slow = self.slow + 1 if self.state.ego.speed_mps < 0.1 else 0
         end = self.ends(wp, self.passed, rec, self.slow)

@@ -12,13 +12,15 @@ route's edges, start and end are drawn before and do not change):
 - ``red_light_runner``: at a signalised junction the route crosses, a car on a crossing approach
   (45-135 degrees from the ego's) runs its red light when the ego comes within 30-45 m;
 - ``cut_in``: on an edge with two driving lanes or more, a car from the next lane cuts in 8 m ahead
-  of the ego 5-15 m along it.
+  of the ego 5-15 m along it;
+- ``blocked_lane``: a broken-down car stands in the ego's lane where a lane of the same direction runs
+  beside it with room to pass (23.3 m each side of it in that lane, 15 m more to a junction), at
+  least 30 m from the start.
 
 Each route carries ``EVENTS_PER_TIER`` events (fewer where it has fewer places), their trigger
 points at least ``SPACING_M`` apart and within the route's span (from ``FIRST_M`` past its start to
 ``LAST_M`` before its end): each draw picks a kind at random among those with a place left, then
-one of its places. A blocked lane is not placed (the expert does not change lanes yet); scenario
-files may still have one. :func:`check_route_events` refuses events that cannot fire on a route
+one of its places. :func:`check_route_events` refuses events that cannot fire on a route
 (route files are edited by hand too).
 """
 
@@ -31,10 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sumo_scenarios.scenario import CutIn, Event, LeaderBrake, RedLightRunner, SuddenCrossing
+from sumo_scenarios.scenario import BlockedLane, CutIn, Event, LeaderBrake, RedLightRunner, SuddenCrossing
 from towns.lanes import crossing_midpoint
 from towns.netfile import EdgeInfo, approaches, edge_infos, end_node_xy
-from towns.routing import LanePlan, plan_route
+from towns.routing import LanePlan, passing_spans, plan_route
 
 EVENTS_PER_TIER = {"tiny": 1, "short": 2, "long": 4}
 SPACING_M = 40.0  # trigger points of one route at least this far apart along it
@@ -43,7 +45,12 @@ LAST_M = 5.0  # ... nor within this of the end
 LEADER_MAX_SPEED_MPS = 8.0  # the scripted leader's top speed (sumo_scenarios.sim.events)
 EGO_LENGTH_M = 4.9
 CUT_IN_AHEAD_M = 8.0
-KINDS = ("pedestrian_crossing", "cyclist_crossing", "leader_brake", "red_light_runner", "cut_in")
+KINDS = ("pedestrian_crossing", "cyclist_crossing", "leader_brake", "red_light_runner", "cut_in", "blocked_lane")
+# a blocked lane needs room to pass it in the lane beside, away from junctions (the expert's rule,
+# langauto.agents.expert PASS_*): out over 15 m, 6 m clear of its 4.6 m, back over 15 m, 15 m to a junction
+BLOCKED_ROOM_M = 15.0 + 6.0 + 2.3
+BLOCKED_JUNCTION_M = 15.0
+BLOCKED_SEEN_M = 30.0  # the blocker stands at least this far along the route from the start
 
 
 @dataclass(frozen=True)
@@ -81,7 +88,10 @@ def trigger_s_m(net: Path, plan: LanePlan, start_s_m: float, ev: Event) -> float
         return None if s0 is None else s0 + ev.pos_m
     if isinstance(ev, LeaderBrake):
         return start_s_m + ev.gap_m + 6.5 * ev.trigger_time_s
-    return None  # a blocked lane stands from the start
+    if isinstance(ev, BlockedLane):  # it stands from the start: where it stands
+        s0 = _edge_start_s(plan, ev.edge)
+        return None if s0 is None else s0 + ev.pos_m
+    return None
 
 
 def _sites(net: Path, plan: LanePlan, start: float, end: float, infos: dict[str, EdgeInfo],
@@ -118,6 +128,18 @@ def _sites(net: Path, plan: LanePlan, start: float, end: float, infos: dict[str,
     first_junction = next((st.start_s_m for st in plan.steps if st.kind == "junction" and st.end_s_m > start), math.inf)
     if reach < min(first_junction, end):
         add("leader_brake", LeaderBrake(gap, t_brake, 8.0))
+    beside = {(a, b) for a, b, _off in passing_spans(net, plan)}
+    junctions = [st.start_s_m for st in plan.steps if st.kind == "junction"]
+    for st in plan.steps:  # a broken-down car in our lane, where the lane beside lets it be passed
+        if st.kind != "lane" or (st.start_s_m, st.end_s_m) not in beside:
+            continue
+        lo = max(st.start_s_m + BLOCKED_ROOM_M, start + BLOCKED_SEEN_M)
+        hi = min(st.end_s_m - BLOCKED_ROOM_M, end - BLOCKED_ROOM_M)
+        hi = min([hi] + [j - BLOCKED_ROOM_M - 5.0 for j in junctions if j > lo - BLOCKED_JUNCTION_M])
+        edge_s0 = _edge_start_s(plan, st.edge_id)
+        if hi > lo:
+            at = rng.uniform(lo, hi)
+            add("blocked_lane", BlockedLane(st.edge_id, round(at - edge_s0, 1), st.lane_index))
     for st in plan.steps:  # crossing approaches of the signalised junctions the route crosses
         if st.kind != "junction" or st.end_s_m <= start or not infos[st.edge_id].ends_at_signal:
             continue
@@ -161,9 +183,6 @@ def check_route_events(net: Path, edges: tuple[str, ...], start_s_m: float, end_
     plan = plan_route(net, edges)
     for i, ev in enumerate(events):
         at = trigger_s_m(net, plan, start_s_m, ev)
-        if ev.kind == "blocked_lane":
-            at = _edge_start_s(plan, ev.edge)
-            at = None if at is None else at + ev.pos_m
         if at is None:
             return f"events[{i}] ({ev.kind}): never fires on this route (its trigger is never reached)"
         if not start_s_m <= at <= end_s_m:

@@ -159,6 +159,25 @@ def plan_route(path: Path, edges: tuple[str, ...], vclass: str = "passenger") ->
     return LanePlan(tuple(edges), Centreline(xy, dense), tuple(steps))
 
 
+def passing_spans(path: Path, plan: LanePlan, vclass: str = "passenger") -> tuple[tuple[float, float, float], ...]:
+    """The stretches of ``plan`` driven in a lane with a lane of the same direction beside it:
+    (start_s_m, end_s_m, lateral offset in m from the planned lane's centre to that lane's, + left).
+    Where there is one on each side, the left one (overtaking side on right-hand traffic)."""
+    net = read_net(path)
+    out = []
+    for st in plan.steps:
+        if st.kind != "lane" or st.end_s_m - st.start_s_m < 1.0:
+            continue
+        lanes = net.getEdge(st.edge_id).getLanes()
+        own = lanes[st.lane_index]
+        for k in (st.lane_index + 1, st.lane_index - 1):  # left first
+            if 0 <= k < len(lanes) and lanes[k].allows(vclass):
+                off = (own.getWidth() + lanes[k].getWidth()) / 2
+                out.append((st.start_s_m, st.end_s_m, off if k > st.lane_index else -off))
+                break
+    return tuple(out)
+
+
 def directions_from(path: Path, edge_id: str, vclass: str = "passenger") -> set[str]:
     """SUMO directions (s, l, r, t, ...) a car can take at the end of ``edge_id``."""
     e = read_net(path).getEdge(edge_id)

@@ -44,6 +44,8 @@ class RoutePlan:
     junction_spans_m: tuple[tuple[float, float], ...] = ()  # route stretches inside junctions
     stop_lines_s_m: tuple[float, ...] = ()  # route positions of stop lines (stop-controlled approaches)
     lane_change_spans_m: tuple[tuple[float, float], ...] = ()  # route stretches moving into another lane
+    passing_spans_m: tuple[tuple[float, float, float], ...] = ()  # stretches with a same-direction lane beside
+    #   the planned one: (start, end, lateral offset to its centre in m, + left; towns.routing.passing_spans)
 
 
 @dataclass(frozen=True)

@@ -77,6 +77,29 @@ LEVEL_M = 3.0  # actors whose road is this much above or below ours are on anoth
 LEAD_GAIN = 0.7
 
 
+# a vehicle standing this long in the lane ahead, away from any junction, where a lane of the same direction runs
+# beside ours, is passed in that lane: out over PASS_RAMP_M, PASS_CLEAR_M past it, back over PASS_RAMP_M
+PASS_AFTER_S = 5.0  # (a braking leader of a scenario stands 3 s before it drives on)
+PASS_RAMP_M = 15.0
+PASS_CLEAR_M = 6.0
+PASS_LOOK_M = 30.0  # blockers this far ahead are considered
+PASS_JUNCTION_M = 15.0  # a vehicle standing this close before a junction is queueing, not blocking
+
+
+def _ramp(s: np.ndarray, a: float, b: float, c: float, d: float) -> np.ndarray:
+    """0 before ``a``, rising (cosine) to 1 at ``b``, 1 to ``c``, falling to 0 at ``d``."""
+    up = 0.5 - 0.5 * np.cos(np.pi * np.clip((s - a) / max(b - a, 1e-6), 0.0, 1.0))
+    down = 0.5 + 0.5 * np.cos(np.pi * np.clip((s - c) / max(d - c, 1e-6), 0.0, 1.0))
+    return np.where(s < c, up, down)
+
+
+def _shifted(xy: np.ndarray, s_m: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Points (K, 2) moved by ``offset`` (K,) metres along the path's left normal."""
+    d = np.gradient(xy, axis=0)  # (K, 2)
+    n = np.stack([-d[:, 1], d[:, 0]], 1) / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    return xy + n * offset[:, None]
+
+
 @dataclass(frozen=True)
 class ExpertPlan:
     """What the expert meant to do at a step: its target speed and why (route metres along its centreline)."""
@@ -149,6 +172,10 @@ class ExpertAgent(Agent):
         tight = _tighter_than(self.info.centreline.xy, self.params.wheelbase_m / math.tan(self.params.max_steer_rad))
         self.steer_xy = np.where(tight[:, None], _smoothed(self.info.centreline.xy, SMOOTH_HALF_WINDOW_TIGHT),
                                  _smoothed(self.info.centreline.xy, SMOOTH_HALF_WINDOW))
+        self.base_steer_xy = self.steer_xy
+        self.path = self.info.centreline  # what it drives along: the centreline, or a pass in the next lane
+        self.passing: tuple[str, float] | None = None  # (the vehicle being passed, where the pass ends, route m)
+        self.standing_s: dict[str, float] = {}  # vehicle id -> seconds seen standing
         self.stopped_at: dict[float, int] = {}  # stop line -> steps spent stopped there
         self.done_stops: set[float] = set()
         self.waited_s: dict[float, float] = {}  # junction start -> seconds spent waiting at its entry
@@ -187,7 +214,8 @@ class ExpertAgent(Agent):
                 self.stopped_at[line] = self.stopped_at.get(line, 0) + 1
                 if self.stopped_at[line] > 15:  # a full stop held for 1.5 s
                     self.done_stops.add(line)
-        changing = any(a <= s <= b for a, b in self.info.lane_change_spans_m)
+        self._update_pass(st, s)
+        changing = any(a <= s <= b for a, b in self.info.lane_change_spans_m) or self.passing is not None
         inside = self._in_junction(s)
         gap = self._gap(st, s, committed=inside or changing)
         if gap is not None:
@@ -233,12 +261,57 @@ class ExpertAgent(Agent):
             own = self._free_at(s)
             return min(own, WALKER_PASS_MPS) if walker and s <= plan.s_m + 12.0 else own
 
-        return plan_positions(plan, self.info.centreline, self.decel_mps2, steps, dt_s, free_at)
+        return plan_positions(plan, self.path, self.decel_mps2, steps, dt_s, free_at)
 
     def _free_at(self, s: float) -> float:
         """Its speed limit at ``s`` before any stop: cruise, turns, bends (as ``act`` computes them)."""
         turn = self.turn_mps if any(a - 12.0 <= s <= b + 2.0 for a, b in self.info.junction_spans_m) else math.inf
         return min(self.cruise_mps, turn, self._curve_limit(s))
+
+    def _update_pass(self, st, s: float) -> None:
+        """Start a pass of a vehicle standing in our lane ahead (``PASS_*``) where the lane beside is free, or
+        end the one under way once the car is back in its lane."""
+        for a in st.actors:
+            if a.kind == "vehicle":
+                self.standing_s[a.id] = self.standing_s.get(a.id, 0.0) + 0.1 if a.speed_mps < 0.1 else 0.0
+        if self.passing is not None:
+            if s > self.passing[1]:
+                self.passing, self.path, self.steer_xy = None, self.info.centreline, self.base_steer_xy
+            return
+        if not self.info.passing_spans_m:
+            return
+        c = self.info.centreline
+        ahead = np.flatnonzero((c.s_m > s + 3.0) & (c.s_m < s + PASS_LOOK_M))
+        if len(ahead) == 0:
+            return
+        e = st.ego
+        for a in sorted(st.actors, key=lambda o: math.hypot(o.x_m - e.x_m, o.y_m - e.y_m)):
+            if a.kind != "vehicle" or self.standing_s.get(a.id, 0.0) < PASS_AFTER_S:
+                continue
+            d = np.hypot(c.xy[ahead, 0] - a.x_m, c.xy[ahead, 1] - a.y_m)
+            k = int(np.argmin(d))
+            if d[k] > e.width_m / 2 + a.width_m / 2:
+                continue  # not in our lane
+            at = float(c.s_m[ahead[k]])
+            out0, out1 = max(s + 2.0, at - a.length_m / 2 - PASS_CLEAR_M - PASS_RAMP_M), at - a.length_m / 2 - PASS_CLEAR_M
+            back0 = at + a.length_m / 2 + PASS_CLEAR_M
+            back1 = back0 + PASS_RAMP_M
+            span = next((p for p in self.info.passing_spans_m if p[0] <= out0 and back1 <= p[1]), None)
+            near_junction = any(at - PASS_JUNCTION_M < j0 < back1 + 5.0 for j0, _j1 in self.info.junction_spans_m)
+            if span is None or near_junction or at > self.info.end_s_m:
+                return  # the nearest blocker cannot be passed: wait behind it
+            offset = span[2] * _ramp(c.s_m, out0, out1, back0, back1)
+            path_xy = _shifted(c.xy, c.s_m, offset)
+            seg = path_xy[(c.s_m >= out0) & (c.s_m <= back1)]
+            for o in st.actors:  # the lane beside must be free, now and for the next 5 s
+                if o.id == a.id or o.kind == "pedestrian" or math.hypot(o.x_m - e.x_m, o.y_m - e.y_m) > 70.0:
+                    continue
+                if _reaches(o, seg, e.width_m / 2 + o.width_m / 2 + 0.5, 5.0, 0.5, (-0.5, 0.5)):
+                    return
+            self.path = Centreline(path_xy, c.s_m)
+            self.steer_xy = _shifted(self.base_steer_xy, c.s_m, offset)
+            self.passing = (a.id, back1)
+            return
 
     def _change_clear(self, st, a: float, b: float, horizon_s: float) -> bool:
         """No vehicle is, or within ``horizon_s`` will be (straight-line prediction), on the target lane's
@@ -316,7 +389,7 @@ class ExpertAgent(Agent):
     def _walker_near(self, st, s: float) -> bool:
         """A pedestrian within ``WALKER_NEAR_M`` of the corridor (the ego's half width each side of the path)
         along the next 12 m."""
-        path_xy, path_s = self.info.centreline.xy, self.info.centreline.s_m
+        path_xy, path_s = self.path.xy, self.path.s_m
         seg = path_xy[(path_s >= s) & (path_s <= s + 12.0)]
         if len(seg) == 0:
             return False
@@ -377,7 +450,7 @@ class ExpertAgent(Agent):
         (inside a junction, or half-way through a lane change) only actors in the corridor now count,
         walkers too: it clears the box (standing in it for walkers still to come, the expert was walked
         into on the crossings)."""
-        path_xy, path_s = self.info.centreline.xy, self.info.centreline.s_m
+        path_xy, path_s = self.path.xy, self.path.s_m
         ahead = np.flatnonzero((path_s > s - 1.0) & (path_s < s + 35.0))
         if len(ahead) == 0:
             return None

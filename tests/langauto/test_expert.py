@@ -258,3 +258,47 @@ def test_standing_for_a_red_light_or_a_leader_its_plan_collapses_onto_the_car(wh
     moving = fresh(20.0)
     moving.act(Observation(0, 0.0, 6.0, "", state=WorldState(0, 0.0, ego_at(20.0, 6.0), (), (), (), (), (), ())))
     assert plan_positions(moving.last_plan, PLAN.centreline, 2.5)[-1, 0] > 45.0  # on a free road it drives on
+
+
+# a straight two-lane road east, no junction: the lane beside ours is 3.5 m to the left all along
+PASSABLE = RoutePlan("p", 190.0, Centreline(XY, XY[:, 0].copy()), 5.0, 195.0, passing_spans_m=((0.0, 200.0, 3.5),))
+
+
+def _wait_behind(plan: RoutePlan, blocker: Actor, *others: Actor, seconds: float = 6.0):
+    """The expert standing at x = 40 m behind ``blocker`` for ``seconds``: its (control, target speed) per step
+    and the agent."""
+    agent = ExpertAgent()
+    agent.reset(RouteInfo("Town03", "ClearNoon", "", plan))
+    agent.progress.s_m = 40.0
+    controls = []
+    for _ in range(int(seconds / 0.1)):
+        c = act(agent, ego_at(40.0, 0.0), blocker, *others)
+        controls.append((c, agent.last_plan.target_mps))
+    return controls, agent
+
+
+def test_a_car_standing_in_its_lane_is_passed_in_the_lane_beside_once_it_has_stood_5_s():
+    from langauto.agents.expert import PASS_AFTER_S
+
+    broken = car(48.0, 0.0, 0.0, 0.0)  # 3.3 m ahead of our bumper: it stands behind it
+    controls, agent = _wait_behind(PASSABLE, broken)
+    waited = int(PASS_AFTER_S / 0.1)
+    assert all(target == 0.0 for _c, target in controls[:waited - 1])  # it waits behind it first
+    c, target = controls[-1]
+    assert agent.passing is not None and target > 3.0 and c.throttle > 0.0 and c.brake == 0.0
+    beside = agent.path.xy[np.searchsorted(agent.path.s_m, 48.0)]  # the pass runs in the next lane's centre
+    assert beside[1] == pytest.approx(3.5, abs=0.01)
+    back = agent.path.xy[np.searchsorted(agent.path.s_m, 100.0)]  # and comes back to its own lane after it
+    assert back[1] == pytest.approx(0.0, abs=0.01)
+
+
+def test_no_pass_without_a_lane_beside_nor_into_a_lane_with_a_car_coming():
+    broken = car(48.0, 0.0, 0.0, 0.0)
+    controls, agent = _wait_behind(PLAN.__class__(**{**PASSABLE.__dict__, "passing_spans_m": ()}), broken)
+    assert agent.passing is None and controls[-1][1] == 0.0
+    coming = Actor("bg2.0", "vehicle", 20.0, 3.5, 0.0, 10.0, 4.5, 1.8)  # in the lane beside, from behind
+    controls, agent = _wait_behind(PASSABLE, broken, coming)
+    assert agent.passing is None and controls[-1][1] == 0.0
+    queue = car(48.0, 0.0, 0.0, 0.0)  # standing just before a junction: a queue, not a blocker
+    controls, agent = _wait_behind(PLAN.__class__(**{**PASSABLE.__dict__, "junction_spans_m": ((55.0, 70.0),)}), queue)
+    assert agent.passing is None

@@ -7,12 +7,12 @@ import math
 
 import pytest
 
-from langauto.route_events import EVENTS_PER_TIER, KINDS, SPACING_M, check_route_events, event_label, place_events, \
+from langauto.route_events import BLOCKED_ROOM_M, EVENTS_PER_TIER, KINDS, SPACING_M, check_route_events, event_label, place_events, \
     trigger_s_m
 from langauto.routes import Route, default_route_file, generate, load_routes, save_routes
-from sumo_scenarios.scenario import CutIn, LeaderBrake, RedLightRunner, SuddenCrossing
+from sumo_scenarios.scenario import BlockedLane, CutIn, LeaderBrake, RedLightRunner, SuddenCrossing
 from towns import resolve_net
-from towns.routing import plan_route
+from towns.routing import passing_spans, plan_route
 
 
 def committed(tier):
@@ -33,6 +33,10 @@ def test_committed_routes_carry_events_of_every_kind_within_their_span():
             assert all(r.start_s_m < a < r.end_s_m for a in at)  # each fires inside the route's span
             assert all(b - a >= SPACING_M for a, b in zip(at, at[1:]))  # in trigger order, spaced
             assert sum(isinstance(ev, LeaderBrake) for ev in r.events) <= 1
+            spans = passing_spans(net, plan)
+            for ev, a in zip(r.events, at):  # a blocked lane: where the lane beside has room to pass it
+                if isinstance(ev, BlockedLane):
+                    assert any(lo + BLOCKED_ROOM_M <= a <= hi - BLOCKED_ROOM_M for lo, hi, _off in spans)
             labels |= {event_label(ev) for ev in r.events}
     assert labels == set(KINDS)
 
@@ -93,13 +97,16 @@ def test_a_route_without_events_writes_none():
 def test_events_fire_for_the_expert_on_the_routes_and_not_with_scenarios_off(tmp_path):
     from langauto.runner import RunConfig, run_benchmark
 
-    routes = [r for r in committed("tiny") if r.events][:2]
+    with_events = [r for r in committed("tiny") if r.events]
+    blocked = next(r for r in with_events if any(isinstance(ev, BlockedLane) for ev in r.events))
+    routes = [next(r for r in with_events if r is not blocked), blocked]  # a blocked lane fires at the start
     on = run_benchmark(routes, RunConfig(), tmp_path / "on", progress=False)
     off = run_benchmark(routes, RunConfig(scenarios=False), tmp_path / "off", progress=False)
     for r, a, b in zip(routes, on, off):
         assert a["scenarios"] == "on" and b["scenarios"] == "off"
         assert sum(a["fired"].values()) == len(r.events) and b["fired"] == {}
         assert set(a["fired"]) == {ev.kind for ev in r.events}
+    assert on[1]["status"] == "Completed" and not on[1]["infractions"]  # the expert passed the broken-down car
     with pytest.raises(ValueError, match="differs in scenarios"):
         run_benchmark(routes, RunConfig(), tmp_path / "off", progress=False)
     # a folder written before the events (its config.json has no 'scenarios') resumes as off

@@ -194,8 +194,9 @@ def test_a_run_renders_the_rig_its_agent_was_trained_on(tmp_path, capsys):
     bad = "tests.langauto.agents_for_tests:BadProvenanceAgent"
     capsys.readouterr()
     assert cli(["run", "--agent", bad, *base[3:], "--out", str(tmp_path / "d")]) == 2  # refused before any route
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "malformed hello (the agent declares provenance" in err
+    err = [line for line in capsys.readouterr().err.splitlines()  # (without bwrap a warning says so first)
+           if not line.startswith("langauto run: no sandbox")]
+    assert len(err) == 1 and "malformed hello (the agent declares provenance" in err[0]
 
 
 @pytest.mark.sumo
