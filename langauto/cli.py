@@ -17,7 +17,7 @@ from pathlib import Path
 
 from langauto.errors import InputError, UsageError, one_line, reported
 from langauto.options import (Parser, agent_name, agent_option, existing_dir, existing_file, map_ref, nonneg_float,
-                              nonneg_int, out_dir, out_file, positive_float, positive_int, route_seed, run_dir,
+                              nonneg_int, out_dir, out_file, positive_float, positive_int, route_seed, run_dir, run_or_sweep_dir,
                               weather_name)
 
 MAX_REPS = 1000
@@ -390,7 +390,9 @@ def _run(args) -> int:
     check_agent_importable(args.agent)  # before any route runs
     options = _agent_options(args)
     cfg = RunConfig(agent=args.agent, reps=args.reps, seed=args.seed,
-                    instructions=INSTRUCTION_PRESETS[args.instructions], traffic_scale=args.traffic_scale,
+                    instructions=dataclasses.replace(INSTRUCTION_PRESETS[args.instructions],
+                                                     frequency=args.instruction_frequency),
+                    traffic_scale=args.traffic_scale,
                     pedestrians=args.pedestrians, rig=args.rig or _stored_rig(Path(args.out)) or "default",
                     record_dir=str(Path(args.out) / "recordings") if args.record else "",
                     wall_timeout_s=args.wall_timeout_s, agent_options=options,
@@ -416,8 +418,45 @@ def _run(args) -> int:
 
 
 def _report(args) -> int:
+    sweeps = [d for d in args.runs if (Path(d) / "sweep.toml").is_file()]
+    if sweeps and len(args.runs) > 1:
+        raise UsageError("langauto report: a sweep folder is reported alone (its cells are its runs)")
+    if sweeps:
+        from langauto.sweep_report import sweep_report
+
+        text, paths = sweep_report(Path(sweeps[0]))
+        print(text)
+        print("wrote " + ", ".join(str(p) for k, p in paths.items() if not k.startswith("leaderboard_"))
+              + f" and {sum(k.startswith('leaderboard_') for k in paths)} cells' leaderboard.json")
+        return 0
     print(report_of(args.runs, args.by), end="")
     return 0
+
+
+def _sweep(args) -> int:
+    from langauto.sweep import load_sweep, run_sweep
+
+    if args.address and args.backend != "ray":
+        raise UsageError("langauto sweep: argument --address: only with --backend ray")
+    sweep = load_sweep(Path(args.file))
+    out = Path(args.out or Path("out") / "sweeps" / sweep.name)
+
+    def check_run(argv: list[str]) -> None:  # the cell's arguments and its agent's class, before anything runs
+        parsed = build_parser().parse_args(["run", *argv])
+        check_agent_importable(parsed.agent)
+
+    def run_cell(argv: list[str]) -> int:  # the cell's table and messages go to its run.log, the sweep's lines here
+        import contextlib
+
+        folder = Path(argv[argv.index("--out") + 1])
+        folder.mkdir(parents=True, exist_ok=True)
+        with (folder / "run.log").open("a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+            return main(["run", *argv])
+
+    statuses = run_sweep(sweep, out, run_cell, check_run, workers=args.workers, backend=args.backend,
+                         address=args.address)
+    print(f"report: langauto report {out}")
+    return 0 if all(s == "done" for s in statuses.values()) else 1
 
 
 def report_of(run_dirs: list[str], by: str = "tier") -> str:
@@ -559,6 +598,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=nonneg_int(), default=0, help="derives every random stream of the run")
     run.add_argument("--instructions", choices=["langauto", "no_mislead"], default="langauto",
                      help="instruction preset (no_mislead: no misleading instructions)")
+    run.add_argument("--instruction-frequency", type=nonneg_float(4.0), default=1.0, metavar="X",
+                     help="instructions per manoeuvre, in [0, 4]: 0.5 gives half of them one, 2 gives each again "
+                     "as a reminder before its manoeuvre (docs/benchmark.md); 1, the default, is LangAuto's")
     run.add_argument("--traffic-scale", type=nonneg_float(4.0), default=0.5,
                      help="share of LMDrive's background vehicles, in [0, 4]")
     run.add_argument("--pedestrians", type=nonneg_int(1000), default=40, help="pedestrians walking in the town")
@@ -605,10 +647,20 @@ def build_parser() -> argparse.ArgumentParser:
     rsc.set_defaults(func=_rescore)
 
     rep = sub.add_parser("report", help="one score table over run folders (how the docs' tables are made)", **kw)
-    rep.add_argument("runs", nargs="+", type=run_dir, help="run folders (each with its results.jsonl)")
+    rep.add_argument("runs", nargs="+", type=run_or_sweep_dir,
+                     help="run folders (each with its results.jsonl), or one sweep folder (langauto sweep): its "
+                     "tables, plots and leaderboard files")
     rep.add_argument("--by", choices=["tier", "town", "all"], default="tier",
                      help="a line per run per tier, per tier and town, or one per run")
     rep.set_defaults(func=_report)
+
+    sw = sub.add_parser("sweep", help="run the cells of a sweep file (docs/sweeps.md), each a results folder", **kw)
+    sw.add_argument("file", type=existing_file, help="a sweep TOML (e.g. sweeps/smoke.toml)")
+    sw.add_argument("--out", type=out_dir, help="the sweep's folder (default out/sweeps/NAME; resumes what is there)")
+    sw.add_argument("--workers", type=positive_int(64), help="route processes per cell (default: the file's, or 2)")
+    sw.add_argument("--backend", choices=["local", "ray"], default="local", help="local processes or Ray tasks")
+    sw.add_argument("--address", help="a Ray cluster address (with --backend ray)")
+    sw.set_defaults(func=_sweep)
 
     vi = sub.add_parser("video", help="an MP4 of a route from its episode log (top-down) or rerun recording", **kw)
     vi.add_argument("input", type=video_input, help="OUT/episodes/ROUTE_repN.jsonl.gz (--episode-logs) or a .rrd")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass
+from typing import ClassVar
 
 from langauto import language as L
 from langauto.routes import Manoeuvre, Route
@@ -27,15 +28,19 @@ class InstructionConfig:
     lead_m: float = 35.0  # a manoeuvre's instruction is given this far before it
     combine_gap_m: float = 25.0  # two manoeuvres this close are given as one two-step instruction
     follow_min_m: float = 60.0  # plain stretches at least this long get a "follow the road" instruction
-    frequency: float = 1.0  # share of manoeuvres that get an instruction at all (ablation)
+    frequency: float = 1.0  # instructions per manoeuvre (ablation): below 1 a share of them get one at all; above 1
+    #   each is given again as reminders (make_timeline), x2 twice
+    max_frequency: ClassVar[float] = 4.0
     start_steps: int = 64  # "start driving" for the first 64 steps (unless a manoeuvre's instruction is due)
     notice_steps: int = 80  # how long a notice stays
     light_notice_m: float = 40.0  # light changes within this distance give a notice
 
     def __post_init__(self):
-        for name in ("distance_prob", "misleading_prob", "light_form_prob", "frequency"):
+        for name in ("distance_prob", "misleading_prob", "light_form_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"InstructionConfig.{name} must lie in [0, 1]")
+        if not 0.0 <= self.frequency <= self.max_frequency:
+            raise ValueError(f"InstructionConfig.frequency must lie in [0, {self.max_frequency:g}]")
 
     @classmethod
     def from_dict(cls, d: dict) -> "InstructionConfig":
@@ -55,6 +60,7 @@ class TimedInstruction:
     end_s_m: float  # the manoeuvre it asks for is done here
     misleading: bool = False
     reason: str = ""  # for misleading ones: why it cannot be followed here
+    reminder: bool = False  # the same manoeuvre asked for again (frequency above 1)
 
 
 def _distance(rng: random.Random, room_m: float) -> int | None:
@@ -122,13 +128,19 @@ def make_timeline(route: Route, cfg: InstructionConfig, seed: int, context: dict
                   ) -> tuple[tuple[TimedInstruction, ...], dict[int, TimedInstruction]]:
     """Navigation instructions along the route and, per instruction index, a misleading one shown
     just before it (when drawn). ``context`` answers questions about the network at a route
-    position: ``lane_at(s)``, ``on_highway(s)``, ``t_missing(s)`` (see runner)."""
+    position: ``lane_at(s)``, ``on_highway(s)``, ``t_missing(s)`` (see runner).
+
+    ``cfg.frequency`` above 1 gives each instruction again as reminders (``frequency - 1`` of them, the
+    fraction drawn), evenly between where it is given and its manoeuvre (a "follow the road" along its
+    stretch; one given as its manoeuvre begins, along the manoeuvre), each a fresh paraphrase, with the true distance where LMDrive's distance form fits
+    (8 m or more); misleading instructions are drawn at the first of each, so their number stays."""
     rng = random.Random(f"{seed}:{route.id}:instructions")
     context = context or {}
     nav: list[TimedInstruction] = []
     mans = [m for m in route.manoeuvres if m.end_s_m > route.start_s_m]
     s = route.start_s_m
     last_turn_end = -math.inf
+    asked = []  # (manoeuvre or None for a stretch, next manoeuvre, given at, manoeuvre's start, stretch end)
     i = 0
     while i < len(mans):
         m = mans[i]
@@ -143,10 +155,12 @@ def make_timeline(route: Route, cfg: InstructionConfig, seed: int, context: dict
                 iid, text = L.phrase(fam, rng, road=context.get("road_word", lambda s: "road")(begin),
                                      **({"x": dist} if dist else {}))
                 nav.append(TimedInstruction(iid, fam, text, begin, begin + length))
+                asked.append((None, None, begin, begin + length, begin + length))
             i += 1
             continue
         at = max(s, m.start_s_m - cfg.lead_m, route.start_s_m)
         if rng.random() < cfg.frequency:
+            m0 = m
             dist = _distance(rng, m.start_s_m - at) if not after_turn and rng.random() < cfg.distance_prob else None
             if dist is not None:
                 at = m.start_s_m - dist  # said exactly this far before the manoeuvre
@@ -155,19 +169,47 @@ def make_timeline(route: Route, cfg: InstructionConfig, seed: int, context: dict
                 m = nxt
                 i = mans.index(nxt)
             nav.append(TimedInstruction(iid, fam, text, at, m.end_s_m))
+            asked.append((m0, nxt, at, m0.start_s_m, None))
         if m.is_turn:
             last_turn_end = m.end_s_m
         s = m.end_s_m
         i += 1
+    nav += _reminders(asked, nav, cfg, random.Random(f"{seed}:{route.id}:reminders"), context)
     nav.sort(key=lambda t: t.start_s_m)
     misleading: dict[int, TimedInstruction] = {}
     for k, inst in enumerate(nav):
+        if inst.reminder:
+            continue
         if rng.random() < cfg.misleading_prob:
             got = _misleading(route, inst.start_s_m, rng, context)
             if got is not None:
                 iid, text, fam, reason = got
                 misleading[k] = TimedInstruction(iid, fam, text, inst.start_s_m, inst.start_s_m, True, reason)
     return tuple(nav), misleading
+
+
+def _reminders(asked: list, nav: list[TimedInstruction], cfg: InstructionConfig, rng: random.Random,
+               context: dict) -> list[TimedInstruction]:
+    """The reminders of ``cfg.frequency`` above 1 for the instructions ``asked`` (make_timeline's), ``nav``
+    their instructions in the same order."""
+    if cfg.frequency <= 1.0:
+        return []
+    out = []
+    for (m, nxt, at, until, stretch_end), first in zip(asked, nav):
+        extra = int(cfg.frequency) - 1 + (rng.random() < cfg.frequency - int(cfg.frequency))
+        along = until - at < 5.0  # given as its manoeuvre begins (or in it, as a route begins): spread along it
+        if along:
+            until = first.end_s_m
+        for j in range(1, extra + 1):
+            pos = at + (until - at) * j / (extra + 1)
+            if m is None:  # a "follow the road" stretch
+                iid, text = L.phrase("Follow-02", rng, road=context.get("road_word", lambda s: "road")(pos))
+                out.append(TimedInstruction(iid, "Follow-02", text, pos, stretch_end, reminder=True))
+                continue
+            dist = int(round(until - pos)) if until - pos >= 8.0 and not along else None
+            iid, text, fam = _nav(m, nxt, dist, rng, cfg)
+            out.append(TimedInstruction(iid, fam, text, pos, first.end_s_m, reminder=True))
+    return out
 
 
 @dataclass(frozen=True)

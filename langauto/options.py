@@ -162,3 +162,12 @@ def run_dir(text: str) -> str:
     if not (Path(text) / "results.jsonl").is_file():
         raise argparse.ArgumentTypeError(f"{text}: no results.jsonl (not a langauto run folder)")
     return text
+
+
+def run_or_sweep_dir(text: str) -> str:
+    """A run folder (its results.jsonl) or a sweep's (its sweep.toml)."""
+    existing_dir(text)
+    if not (Path(text) / "results.jsonl").is_file() and not (Path(text) / "sweep.toml").is_file():
+        raise argparse.ArgumentTypeError(f"{text}: no results.jsonl or sweep.toml (not a langauto run or sweep "
+                                         "folder)")
+    return text

@@ -1,5 +1,6 @@
-"""Summaries of a results file: tables per tier and town (mean and 95 % interval over repetitions),
-infraction breakdowns, Markdown + CSV, and PNG plots."""
+"""Summaries of a results file: tables per tier and town (mean and 95 % interval: over repetitions
+where there are several, else a bootstrap over routes), infraction breakdowns, Markdown + CSV, and
+PNG plots."""
 
 from __future__ import annotations
 
@@ -25,6 +26,43 @@ def mean_ci(values: list[float]) -> tuple[float, float]:
     sd = math.sqrt(sum((v - m) ** 2 for v in values) / (n - 1))
     t = _T95[n - 2] if n - 1 <= len(_T95) else 1.96
     return m, t * sd / math.sqrt(n)
+
+
+BOOTSTRAP_SAMPLES = 2000
+BOOTSTRAP_SEED = 0
+
+
+def bootstrap_ci(values: list[float], samples: int = BOOTSTRAP_SAMPLES, seed: int = BOOTSTRAP_SEED
+                 ) -> tuple[float, float]:
+    """Mean and the half-width of the percentile bootstrap's 95 % interval of the mean (resampling the
+    values, seeded: the same values give the same interval); 0 for a single value."""
+    import numpy as np
+
+    v = np.asarray(values, dtype=float)
+    if len(v) == 0:
+        return math.nan, math.nan
+    if len(v) == 1:
+        return float(v[0]), 0.0
+    means = v[np.random.default_rng(seed).integers(0, len(v), (samples, len(v)))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(v.mean()), float((hi - lo) / 2)
+
+
+def interval(rows: list[dict], key: str) -> tuple[float, float, str]:
+    """Mean of ``key`` and the half-width of its 95 % interval, with where the interval comes from:
+    'reps' (Student t over the repetitions' means) where there are several repetitions, 'routes' (a
+    bootstrap over the routes' values, each route's mean over its repetitions) with one, 'none' for
+    one route once."""
+    reps = _rep_means(rows, key)
+    if len(reps) > 1:
+        return (*mean_ci(reps), "reps")
+    by_route = defaultdict(list)
+    for r in rows:
+        by_route[r["route_id"]].append(r[key])
+    per_route = [sum(v) / len(v) for _, v in sorted(by_route.items())]
+    if len(per_route) < 2:
+        return (*mean_ci(per_route), "none")
+    return (*bootstrap_ci(per_route), "routes")
 
 
 def _rep_means(rows: list[dict], key: str) -> list[float]:
@@ -64,7 +102,7 @@ def summarise(rows: list[dict]) -> list[dict]:
         line = {"access": level, "tier": tier, "town": town, "routes": len({r["route_id"] for r in rs}),
                 "reps": len({r["rep"] for r in rs})}
         for key, name in (("ds", "DS"), ("rc", "RC"), ("is", "IS")):
-            m, ci = mean_ci(_rep_means(rs, key))
+            m, ci, line["interval"] = interval(rs, key)
             line[name] = m
             line[f"{name}_ci95"] = ci
         km = sum(r["distance_m"] for r in rs) / 1000.0
@@ -96,21 +134,25 @@ def summarise(rows: list[dict]) -> list[dict]:
     return out
 
 
+INTERVALS = ("'± over' says where the interval comes from: reps, Student t over the repetitions' means; routes "
+             "(one repetition), a bootstrap over the routes; none: one route once.")
+
+
 def markdown(summary: list[dict], title: str = "LangAuto-SUMO results") -> str:
-    head = ("| access | tier | town | routes x reps | DS | RC | IS | ped | veh | layout | red | stop | infr./km | "
-            "misleading ok | following | done | sandbox | events |")
-    lines = [f"# {title}", "", head, "|" + "---|" * 18]
+    head = ("| access | tier | town | routes x reps | ± over | DS | RC | IS | ped | veh | layout | red | stop | "
+            "infr./km | misleading ok | following | done | sandbox | events |")
+    lines = [f"# {title}", "", head, "|" + "---|" * 19]
     for s in summary:
         per_km = sum(s[f"{k}_per_km"] for k in INFRACTIONS)
         mis = "n/a" if math.isnan(s["misleading_compliance"]) else f"{100 * s['misleading_compliance']:.0f}%"
         fol = "n/a" if math.isnan(s["following"]) else f"{100 * s['following']:.0f}%"
-        lines.append(f"| {s['access']} | {s['tier']} | {s['town']} | {s['routes']} x {s['reps']} | "
+        lines.append(f"| {s['access']} | {s['tier']} | {s['town']} | {s['routes']} x {s['reps']} | {s['interval']} | "
                      f"{s['DS']:.1f} ± {s['DS_ci95']:.1f} | {s['RC']:.1f} ± {s['RC_ci95']:.1f} | "
                      f"{s['IS']:.3f} ± {s['IS_ci95']:.3f} | {s['collision_pedestrian']} | {s['collision_vehicle']} | "
                      f"{s['collision_layout']} | {s['red_light']} | {s['stop_sign']} | {per_km:.2f} | {mis} | {fol} | "
                      f"{s['completed']}/{s['completed'] + s['failed']} | {s['sandbox']} | {s['scenarios']} |")
-    lines += ["", "DS, RC in percent, IS in 0..1: mean over repetitions ± half-width of the 95 % interval "
-                  "(Student t over repetitions; 0 with one repetition). Infractions are counts over all "
+    lines += ["", f"DS, RC in percent, IS in 0..1: mean ± half-width of the 95 % interval; {INTERVALS} Infractions "
+                  "are counts over all "
                   "routes and repetitions. access: the agent's access level (sensors, labels, privileged); only "
                   "sensors rows are leaderboard rows. following: genuine navigation instructions carried out where "
                   "they asked, of those reached (per instruction family in summary.csv). sandbox: what held the agent "
@@ -127,8 +169,8 @@ def table(runs: list[tuple[str, list[dict]]], by: str = "tier") -> str:
     access level per tier (``by="tier"``), per tier and town (``"town"``) or overall (``"all"``)."""
     if by not in LEVELS:
         raise ValueError(f"by {by!r}: expected one of {', '.join(LEVELS)}")
-    lines = ["| agent | access | tier | town | routes x reps | DS | RC | IS | ped | veh | layout | red | stop | "
-             "infr./km | done | sandbox | events |", "|" + "---|" * 17]
+    lines = ["| agent | access | tier | town | routes x reps | ± over | DS | RC | IS | ped | veh | layout | red | "
+             "stop | infr./km | done | sandbox | events |", "|" + "---|" * 18]
     for name, rows in runs:
         for s in summarise(rows):
             keep = {"tier": s["tier"] != "all" and s["town"] == "all", "town": s["tier"] != "all" and s["town"] != "all",
@@ -137,7 +179,7 @@ def table(runs: list[tuple[str, list[dict]]], by: str = "tier") -> str:
                 continue
             per_km = sum(s[f"{k}_per_km"] for k in INFRACTIONS)
             lines.append(f"| {name} | {s['access']} | {s['tier']} | {s['town']} | {s['routes']} x {s['reps']} | "
-                         f"{s['DS']:.1f} ± {s['DS_ci95']:.1f} | {s['RC']:.1f} ± {s['RC_ci95']:.1f} | "
+                         f"{s['interval']} | {s['DS']:.1f} ± {s['DS_ci95']:.1f} | {s['RC']:.1f} ± {s['RC_ci95']:.1f} | "
                          f"{s['IS']:.3f} ± {s['IS_ci95']:.3f} | {s['collision_pedestrian']} | "
                          f"{s['collision_vehicle']} | {s['collision_layout']} | {s['red_light']} | {s['stop_sign']} | "
                          f"{per_km:.2f} | {s['completed']}/{s['completed'] + s['failed']} | {s['sandbox']} | "

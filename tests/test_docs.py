@@ -59,7 +59,7 @@ def test_the_report_of_a_run_is_its_rows_summarised(tmp_path, capsys):
     assert cli(["report", str(tmp_path)]) == 0
     line = capsys.readouterr().out.splitlines()[2]
     # repetition means 50 and 80: mean 65, half-width t(0.975, 1) x sd / sqrt(2) = 12.706 x 21.213 / 1.414 = 190.6
-    assert line.startswith("| a | sensors | tiny | all | 2 x 2 | 65.0 ± 190.6 | 100.0 ± 0.0 | 0.650 ± 1.906 |")
+    assert line.startswith("| a | sensors | tiny | all | 2 x 2 | reps | 65.0 ± 190.6 | 100.0 ± 0.0 | 0.650 ± 1.906 |")
 
 
 @pytest.mark.parametrize("page", ["README.md"])

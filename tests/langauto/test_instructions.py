@@ -121,3 +121,29 @@ def test_the_start_instruction_never_hides_a_manoeuvre_that_is_due():
             assert ins.step(cfg.start_steps - 1, route.start_s_m + 1.0, None).id == 60
             held += 1
     assert held >= 8  # most routes keep the 64 steps of "start driving"
+
+
+def test_frequency_below_one_drops_instructions_and_above_one_adds_reminders():
+    with pytest.raises(ValueError, match="frequency must lie in"):
+        InstructionConfig(frequency=5.0)
+    base, half, double = (InstructionConfig(frequency=f) for f in (1.0, 0.5, 2.0))
+    n = {"base": 0, "half": 0, "double": 0}
+    for route in all_routes():
+        nav, mis = make_timeline(route, base, 0)
+        n["base"] += len(nav)
+        n["half"] += len(make_timeline(route, half, 0)[0])
+        nav2, mis2 = make_timeline(route, double, 0)
+        n["double"] += len(nav2)
+        assert [i for i in nav2 if not i.reminder] == list(nav)  # the same instructions, given again
+        assert sorted(m.text for m in mis2.values()) == sorted(m.text for m in mis.values())  # as many misleads
+        for first in nav:  # each one's reminder comes after it, before the next one is given, and asks the same
+            again = [i for i in nav2 if i.reminder and i.end_s_m == first.end_s_m and i.start_s_m >= first.start_s_m]
+            assert len(again) >= 1
+            assert all(i.family.rstrip("d")[:4] == first.family.rstrip("d")[:4] for i in again)
+            for i in again:
+                m = re.search(r"(\d+) (?:metres|m)\b", i.text)
+                if m and i.family.startswith("Turn") and i.family.endswith("d"):  # the true distance again
+                    turn = min((t for t in route.manoeuvres if t.is_turn and t.start_s_m >= i.start_s_m - 0.5),
+                               key=lambda t: t.start_s_m)
+                    assert turn.start_s_m - i.start_s_m == pytest.approx(int(m.group(1)), abs=0.6)
+    assert n["half"] < 0.7 * n["base"] and n["double"] == 2 * n["base"]
