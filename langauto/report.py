@@ -202,41 +202,49 @@ def write_reports(rows: list[dict], out_dir: Path, title: str = "LangAuto-SUMO r
     return paths
 
 
-def _plots(summary: list[dict], out_dir: Path) -> dict[str, Path]:
+def bar_plots(lines: list[dict], labels: list[str], out_dir: Path, names: tuple[str, str], what: str) -> dict[str, Path]:
+    """Two PNGs over summary ``lines`` (one bar each, ``labels`` under them): DS with its 95 % interval
+    (``names[0]``) and infractions per km stacked by class (``names[1]``); ``what`` ends their titles."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    towns = [s for s in summary if s["town"] != "all"]
     out = {}
-    if not towns:
-        return out
-    several = len({s["access"] for s in towns}) > 1
-    labels = [f"{s['town']}\n{s['tier']}" + (f"\n{s['access']}" if several else "") for s in towns]
-    levels = ", ".join(sorted({s["access"] for s in towns}))
-    fig, ax = plt.subplots(figsize=(max(5, 0.8 * len(towns) + 2), 3.5))
-    ax.bar(range(len(towns)), [s["DS"] for s in towns], yerr=[s["DS_ci95"] for s in towns], color="#3b7dd8")
-    ax.set_xticks(range(len(towns)), labels, fontsize=8)
+    width = (max(5, 0.8 * len(lines) + 2), 3.5)
+    fig, ax = plt.subplots(figsize=width)
+    ax.bar(range(len(lines)), [s["DS"] for s in lines], yerr=[s["DS_ci95"] for s in lines], color="#3b7dd8",
+           capsize=3)
+    ax.set_xticks(range(len(lines)), labels, fontsize=8)
     ax.set_ylabel("Driving score")
     ax.set_ylim(0, 105)
-    ax.set_title(f"DS per town (95 % interval over repetitions); access: {levels}", fontsize=9)
+    ax.set_title(f"DS (95 % interval); {what}", fontsize=9)
     fig.tight_layout()
-    out["ds_png"] = out_dir / "ds_per_town.png"
+    out["ds_png"] = out_dir / names[0]
     fig.savefig(out["ds_png"], dpi=100)
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(max(5, 0.8 * len(towns) + 2), 3.5))
-    bottom = [0.0] * len(towns)
+    fig, ax = plt.subplots(figsize=width)
+    bottom = [0.0] * len(lines)
     for inf in INFRACTIONS:
-        vals = [s[f"{inf}_per_km"] for s in towns]
-        ax.bar(range(len(towns)), vals, bottom=bottom, label=inf.replace("collision_", ""))
+        vals = [s[f"{inf}_per_km"] for s in lines]
+        ax.bar(range(len(lines)), vals, bottom=bottom, label=inf.replace("collision_", ""))
         bottom = [b + v for b, v in zip(bottom, vals)]
-    ax.set_xticks(range(len(towns)), labels, fontsize=8)
+    ax.set_xticks(range(len(lines)), labels, fontsize=8)
     ax.set_ylabel("infractions per km")
     ax.legend(fontsize=7)
-    ax.set_title(f"Infractions per km; access: {levels}", fontsize=9)
+    ax.set_title(f"Infractions per km; {what}", fontsize=9)
     fig.tight_layout()
-    out["infractions_png"] = out_dir / "infractions_per_km.png"
+    out["infractions_png"] = out_dir / names[1]
     fig.savefig(out["infractions_png"], dpi=100)
     plt.close(fig)
     return out
+
+
+def _plots(summary: list[dict], out_dir: Path) -> dict[str, Path]:
+    towns = [s for s in summary if s["town"] != "all"]
+    if not towns:
+        return {}
+    several = len({s["access"] for s in towns}) > 1
+    labels = [f"{s['town']}\n{s['tier']}" + (f"\n{s['access']}" if several else "") for s in towns]
+    levels = ", ".join(sorted({s["access"] for s in towns}))
+    return bar_plots(towns, labels, out_dir, ("ds_per_town.png", "infractions_per_km.png"), f"access: {levels}")

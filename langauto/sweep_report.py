@@ -16,7 +16,7 @@ import math
 from pathlib import Path
 
 from langauto.leaderboard import write_results_json
-from langauto.report import INFRACTIONS, INTERVALS, summarise
+from langauto.report import INFRACTIONS, INTERVALS, bar_plots, summarise
 from langauto.runner import read_results
 from langauto.sweep import Cell, Sweep, SweepState, Table, parse_sweep
 
@@ -145,40 +145,16 @@ def _csv(sweep: Sweep, runs: dict[str, list[dict]], path: Path) -> Path:
 
 
 def _plots(sweep: Sweep, runs: dict[str, list[dict]], curves: dict, rep: Path) -> dict[str, Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     bars = [(c.name, tier, s) for c in sweep.cells for tier, s in sorted(_lines(runs[c.name]).items(),
                                                                           key=lambda kv: ORDER.get(kv[0], 9))]
-    out = {}
-    if bars:
-        fig, ax = plt.subplots(figsize=(max(5, 0.7 * len(bars) + 2), 3.6))
-        ax.bar(range(len(bars)), [s["DS"] for _n, _t, s in bars], yerr=[s["DS_ci95"] for _n, _t, s in bars],
-               color="#3b7dd8", capsize=3)
-        ax.set_xticks(range(len(bars)), [f"{n}\n{t}" for n, t, _s in bars], fontsize=7)
-        ax.set_ylabel("Driving score")
-        ax.set_ylim(0, 105)
-        ax.set_title("DS per cell and tier (95 % interval)", fontsize=9)
-        fig.tight_layout()
-        out["ds_png"] = rep / "ds_per_tier.png"
-        fig.savefig(out["ds_png"], dpi=100)
-        plt.close(fig)
-        fig, ax = plt.subplots(figsize=(max(5, 0.7 * len(bars) + 2), 3.6))
-        bottom = [0.0] * len(bars)
-        for inf in INFRACTIONS:
-            vals = [s[f"{inf}_per_km"] for _n, _t, s in bars]
-            ax.bar(range(len(bars)), vals, bottom=bottom, label=inf.replace("collision_", ""))
-            bottom = [b + v for b, v in zip(bottom, vals)]
-        ax.set_xticks(range(len(bars)), [f"{n}\n{t}" for n, t, _s in bars], fontsize=7)
-        ax.set_ylabel("infractions per km")
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        out["infractions_png"] = rep / "infractions_per_km.png"
-        fig.savefig(out["infractions_png"], dpi=100)
-        plt.close(fig)
+    out = bar_plots([s for _n, _t, s in bars], [f"{n}\n{t}" for n, t, _s in bars], rep,
+                    ("ds_per_tier.png", "infractions_per_km.png"), "per cell and tier") if bars else {}
     if curves:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
         fig, ax = plt.subplots(figsize=(5, 3.6))
         for label, pts in curves.items():
             ax.errorbar([f for f, _s, _n in pts], [s["DS"] for _f, s, _n in pts],
