@@ -307,6 +307,7 @@ class FrameWriter:
         plan = self.driver.plan
         meas = _measurements(t.state, Control(*t.sent), Control(*self.driver.intended), self.route, progress,
                              t.frame, plan.target_mps)
+        meas["events"] = [ev.kind for ev in t.state.events]  # scenario events fired as this frame's state began
         meas["disturbed"] = self.driver.disturbed
         meas["driver"] = self.driver.who
         meas["plan_waypoints"] = [_to_ego_xy(meas["theta"], x - meas["x"], y - meas["y"])

@@ -236,3 +236,14 @@ def test_a_student_drives_the_expert_labels_every_frame_and_takes_over_off_the_r
     assert max(abs(m["route_offset_m"]) for m in meas) < 8.0  # never far off: the expert brings it back
     with pytest.raises(ValueError, match="another student"):
         collect([route], tmp_path, CollectConfig(max_frames=250), workers=1, progress=False)
+
+
+@pytest.mark.slow
+def test_a_collection_records_the_routes_scenario_events(tmp_path):
+    from langauto.routes import default_route_file, load_routes
+
+    route = next(r for r in load_routes(default_route_file("tiny")) if any(e.kind == "blocked_lane" for e in r.events))
+    collect_route(route, tmp_path, CollectConfig(max_frames=20))
+    frames = sorted((tmp_path / route.id / "frames").iterdir())
+    events = [json.loads((f / "measurements.json").read_text())["events"] for f in frames]
+    assert events[0] == ["blocked_lane"] and not any(events[1:])  # the broken-down car stands from the start
