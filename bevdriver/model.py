@@ -17,6 +17,8 @@ keeps the BEV tokens and re-runs the Q-Former on them with the new text in one b
 
 from __future__ import annotations
 
+import dataclasses
+
 import time
 from collections import deque
 from typing import NamedTuple
@@ -236,6 +238,13 @@ class BEVDriver(nn.Module):
             return False
         self.llm = self.llm.merge_and_unload()
         return True
+
+    def remove_lora(self) -> None:
+        """Take the LoRA adapters out, unmerged (peft's ``unload``): the base LLM, frozen for good (LMDrive's
+        layout); the config's ``llm.lora`` becomes False, so the checkpoint is rebuilt without them."""
+        if hasattr(self.llm, "unload"):
+            self.llm = self.llm.unload()
+        self.cfg = dataclasses.replace(self.cfg, llm=dataclasses.replace(self.cfg.llm, lora=False))
 
     def new_episode(self) -> None:
         """Forget the history (and switch to eval mode: ``step`` is inference)."""

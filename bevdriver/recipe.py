@@ -23,6 +23,7 @@ checkpoint is its own command (``bevdriver publish DIR``).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import time
 from dataclasses import dataclass
@@ -101,6 +102,10 @@ PRESETS: dict[str, Recipe] = {r.name: r for r in (
            "targets with the speed prior and a 4 m/s cap, then both coordinates' errors squared",
            encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
            tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS)),
+    Recipe("lmdrive-tiny", "the LMDrive-style comparison: tiny's data, encoder, stages and budget, with the LLM frozen "
+           "and no LoRA (only the Q-Former's query side, the projection and the heads learn)",
+           encoder=_ENCODER, pipeline=_pipeline(steps=2500, llm_train="frozen", **_OURS),
+           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", llm_train="frozen", **_OURS)),
     Recipe("tiny-dagger", "tiny, then the expert's plan as the target (it stops where the expert stops), braking "
            "windows drawn 3 times, and one distillation round driven by that checkpoint",
            encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
@@ -129,8 +134,37 @@ def _record(out: Path) -> dict:
     return D.read_json(f) if f.exists() else {}
 
 
-def run_recipe(recipe: Recipe, out: Path, progress: bool = True) -> Path:
-    """Run (or resume) every stage of ``recipe`` in ``out``; returns the last stage's checkpoint folder."""
+def shared_stages(recipe: Recipe, other: Recipe) -> list[str]:
+    """The leading stages two recipes run alike (the same settings for them and for every stage before):
+    llm (its steps), train (towns, count, collection, workers), encoder (its training)."""
+    same = [("llm", recipe.llm_steps == other.llm_steps),
+            ("train", (recipe.towns, recipe.count, recipe.collect, recipe.workers)
+             == (other.towns, other.count, other.collect, other.workers)),
+            ("encoder", recipe.encoder == other.encoder)]
+    return [name for name, _ok in itertools.takewhile(lambda kv: kv[1], same)]
+
+
+def reuse_stages(recipe: Recipe, out: Path, source: Path) -> list[str]:
+    """Link into ``out`` the finished stages of the recipe folder ``source`` that ``recipe`` would run alike
+    (``shared_stages``), recorded as done there; returns their names. A stage ``out`` has already is kept."""
+    src = _record(Path(source))
+    if not src:
+        raise ValueError(f"{source}: no recipe.json (not a recipe's folder)")
+    linked = []
+    for name in shared_stages(recipe, recipe_from_dict(src["recipe"])):
+        if name not in src["stages"]:
+            break
+        target = out / name
+        if not target.exists():
+            target.symlink_to((Path(source) / name).resolve(), target_is_directory=True)
+        linked.append(name)
+    return linked
+
+
+def run_recipe(recipe: Recipe, out: Path, progress: bool = True, reuse: Path | None = None) -> Path:
+    """Run (or resume) every stage of ``recipe`` in ``out``; returns the last stage's checkpoint folder.
+    ``reuse``: another recipe's folder whose finished stages this one shares (``reuse_stages``) are linked
+    instead of run again (the LMDrive-style recipe on tiny's data and encoder)."""
     from bevdriver.llm import make_tiny_llm_folder
     from langauto.collect import collect
     from langauto.provenance import code_commit
@@ -145,6 +179,10 @@ def run_recipe(recipe: Recipe, out: Path, progress: bool = True) -> Path:
         raise ValueError(f"{out} holds a run of another recipe ({record.get('name')!r} with other settings): "
                          "use a new --out folder")
     record = record or {"name": recipe.name, "recipe": recipe.to_dict(), "commit": code_commit(), "stages": {}}
+    if reuse is not None:
+        for name in reuse_stages(recipe, out, reuse):
+            record["stages"].setdefault(name, {"seconds": 0.0, "commit": code_commit(),
+                                               "reused": str(Path(reuse).resolve())})
 
     def done(stage: str, seconds: float) -> None:
         record["stages"][stage] = {"seconds": round(seconds, 1), "commit": code_commit()}
@@ -202,6 +240,8 @@ def _main(argv: list[str]) -> int:
     p.add_argument("name", nargs="?", choices=sorted(PRESETS), help="the recipe (--list: what each is)")
     p.add_argument("--out", help="the recipe's folder (resumes what is there)")
     p.add_argument("--list", action="store_true", help="print every recipe's stages and settings")
+    p.add_argument("--reuse", metavar="DIR", help="another recipe's folder: the stages this recipe runs alike "
+                   "(llm, collection, encoder) are linked from it, not run again")
     p.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
     if a.list:
@@ -210,5 +250,5 @@ def _main(argv: list[str]) -> int:
         return 0
     if not a.name or not a.out:
         p.error("NAME and --out are required (or --list)")
-    print(run_recipe(PRESETS[a.name], Path(a.out), progress=not a.quiet))
+    print(run_recipe(PRESETS[a.name], Path(a.out), progress=not a.quiet, reuse=Path(a.reuse) if a.reuse else None))
     return 0

@@ -55,6 +55,7 @@ class TrainConfig:
     lateral_loss: str = "l1"  # l1 (the paper's L1 on both coordinates) | l2: the lateral error squared
     longitudinal_loss: str = "l1"  # l1 (the paper's) | l2: the longitudinal error squared
     llm_train: str = "lora"  # lora: the LoRA adapters only (the paper's) | full: every LLM weight (a small LLM)
+    #   | frozen: none, the adapters taken out (LMDrive's frozen LLM: only the Q-Former, projection and heads learn)
     waypoint_target: str = "driven"  # stages 2-3: driven (the expert's future positions, LMDrive's) | route: moved
     #   onto the route's centreline (recorder format 3), pointing back to the lane's centre from wherever the car is
     #   | plan: the expert's own plan at each frame (format 4), which stops where the expert stops
@@ -104,7 +105,7 @@ class TrainConfig:
         for name, choices in (("lateral_loss", ("l1", "l2")), ("longitudinal_loss", ("l1", "l2")),
                               ("waypoint_prior", ("none", "speed")), ("waypoint_target", D.WAYPOINT_TARGETS),
                               ("speed_input", ("on", "off")),
-                              ("llm_train", ("lora", "full")),
+                              ("llm_train", ("lora", "full", "frozen")),
                               ("qformer", ("query", "all"))):
             if getattr(self, name) not in choices:
                 raise ValueError(f"{name}: expected {' or '.join(choices)}, got {getattr(self, name)!r}")
@@ -407,6 +408,8 @@ def build(cfg: TrainConfig, init: str | None):
                                                                              w_brake=cfg.brake_weight))
         if model.brake_head is None:
             model.add_brake_head()
+    if cfg.stage != "encoder" and cfg.llm_train == "frozen" and model.cfg.llm.lora:
+        model.remove_lora()  # LMDrive's frozen LLM: the base model, no adapters (the checkpoint's config says so)
     heads = None
     if cfg.stage == "encoder":
         model.set_trainable(encoder=True, qformer=False, llm="frozen", heads=False)

@@ -59,3 +59,22 @@ def test_a_recipe_runs_from_nothing_through_a_distillation_round_and_resumes(tmp
     assert json.loads((tmp_path / "recipe.json").read_text()) == record
     with pytest.raises(ValueError, match="another recipe"):
         run_recipe(dataclasses.replace(micro, llm_steps=2), tmp_path, progress=False)
+    # the LMDrive-style variant on the same data and encoder: those stages linked, the LLM frozen without LoRA
+    import torch
+
+    from bevdriver.checkpoint import load_checkpoint
+
+    frozen = dataclasses.replace(micro, name="micro-frozen", rounds=(),
+                                 pipeline=dataclasses.replace(pipe, llm_train="frozen"))
+    last = run_recipe(frozen, tmp_path / "frozen", progress=False, reuse=tmp_path)
+    for name in ("llm", "train", "encoder"):
+        assert (tmp_path / "frozen" / name).is_symlink()
+    assert json.loads((tmp_path / "frozen" / "recipe.json").read_text())["stages"]["encoder"]["reused"]
+    model, _meta = load_checkpoint(last)
+    assert model.cfg.llm.lora is False and not any("lora_" in n for n, _p in model.llm.named_parameters())
+    base, _ = load_checkpoint(tmp_path / "encoder" / "checkpoint")
+    llm_base = {n.replace(".base_layer", ""): p for n, p in base.llm.get_base_model().named_parameters()
+                if "lora_" not in n}
+    for n, p in model.llm.named_parameters():  # the LLM's weights are the pretrained ones, untouched
+        assert torch.equal(p, llm_base[n]), n
+    assert not torch.equal(model.proj.weight, base.proj.weight)  # what the frozen layout trains did move
