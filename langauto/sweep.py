@@ -61,6 +61,7 @@ class Cell:
     scenarios: bool = True
     checkpoint: str = ""  # the agent's checkpoint folder (bevdriver)
     train: str = ""  # a bevdriver recipe run first: its checkpoint is this cell's
+    reuse: str = ""  # with train: another recipe trained in this sweep whose shared stages it links (--reuse)
     agent_options: tuple[tuple[str, object], ...] = ()
     varied: tuple[str, ...] = ()  # the keys this cell's ``vary`` set (its table rows say them)
 
@@ -104,7 +105,7 @@ class Sweep:
 
 
 CELL_KEYS = {"name", "agent", "tiers", "towns", "reps", "instructions", "frequency", "route_seed", "scenarios",
-             "checkpoint", "train", "agent_options", "vary"}
+             "checkpoint", "train", "reuse", "agent_options", "vary"}
 DEFAULT_KEYS = CELL_KEYS - {"name", "agent", "vary"} | {"agent"}
 TOP_KEYS = {"name", "workers", "cells", "tables"} | DEFAULT_KEYS
 TABLE_KEYS = {"title", "cells", "tiers"}
@@ -151,7 +152,7 @@ def _cell(where: str, d: dict) -> Cell:
         if not isinstance(d["frequency"], (int, float)) or isinstance(d["frequency"], bool):
             raise _fail(f"{where}.frequency", f"expected a number, got {d['frequency']!r}")
         kw["frequency"] = float(d["frequency"])
-    for key in ("instructions", "checkpoint", "train"):
+    for key in ("instructions", "checkpoint", "train", "reuse"):
         if key in d:
             if not isinstance(d[key], str):
                 raise _fail(f"{where}.{key}", f"expected a string, got {d[key]!r}")
@@ -167,6 +168,8 @@ def _cell(where: str, d: dict) -> Cell:
     cell = Cell(**kw)
     if cell.train and cell.checkpoint:
         raise _fail(where, "give train or checkpoint, not both (a trained cell's checkpoint is its recipe's)")
+    if cell.reuse and not cell.train:
+        raise _fail(f"{where}.reuse", "only with train (the recipe whose stages are linked from another's folder)")
     if cell.train and cell.agent != "bevdriver":
         raise _fail(f"{where}.train", f"a recipe trains a bevdriver checkpoint; the cell's agent is {cell.agent!r}")
     return cell
@@ -218,6 +221,11 @@ def parse_sweep(text: str, source: str = "sweep") -> Sweep:
         for one in _expand(where, cd):
             varied = one.pop("_varied", ())
             cells.append(replace(_cell(where, {**defaults, **one}), varied=varied))
+    trained = {c.train for c in cells if c.train}
+    for c in cells:
+        if c.reuse and (c.reuse not in trained or c.reuse == c.train):
+            raise _fail(f"{source}: cell {c.name}: reuse", f"{c.reuse!r} is no other recipe a cell of this sweep "
+                                                           f"trains (trained: {', '.join(sorted(trained))})")
     names = [c.name for c in cells]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
@@ -295,10 +303,13 @@ def check_sweep(sweep: Sweep, out: Path, check_run, workers: int, backend: str, 
             raise InputError(f"{out}: holds the sweep {name!r}, not {sweep.name!r}: use another --out")
 
 
-def _train(recipe: str, folder: Path, log) -> str:
-    """Run (or resume) a bevdriver recipe into ``folder``; its last checkpoint folder."""
+def _train(recipe: str, folder: Path, log, reuse: Path | None = None) -> str:
+    """Run (or resume) a bevdriver recipe into ``folder`` (linking ``reuse``'s shared stages); its last
+    checkpoint folder."""
     exe = Path(sys.executable).with_name("bevdriver")
     cmd = [str(exe) if exe.exists() else "bevdriver", "recipe", recipe, "--out", str(folder), "--quiet"]
+    if reuse is not None:
+        cmd += ["--reuse", str(reuse)]
     log(f"  training: {' '.join(cmd)}")
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:
@@ -334,7 +345,11 @@ def run_sweep(sweep: Sweep, out: Path, run_cell, check_run, *, workers: int | No
                 if c.train not in trained:
                     state.set(c.name, status="training")
                     log(f"{head}: training {c.train}")
-                    trained[c.train] = _train(c.train, out / "train" / c.train, log)
+                    if c.reuse and c.reuse not in trained:  # the recipe it links from goes first
+                        raise RuntimeError(f"reuse {c.reuse!r}: that recipe has not been trained in this sweep yet "
+                                           "(put its cell first)")
+                    trained[c.train] = _train(c.train, out / "train" / c.train, log,
+                                              out / "train" / c.reuse if c.reuse else None)
                 ckpt = trained[c.train]
             argv = c.run_argv(folder, workers, backend, address, ckpt)
             if before.get("status") == "done" and before.get("argv") == argv and (folder / "results.jsonl").exists():

@@ -41,6 +41,9 @@ def test_a_sweep_file_expands_its_cells_and_says_each_mistake_in_one_line():
         "a recipe trains a bevdriver checkpoint": BASE + 'train = "tiny"\n',
         "train or checkpoint, not both": BASE.replace('"expert"', '"bevdriver"') + 'train = "tiny"\ncheckpoint = "c"\n',
         "reps: expected an integer >= 1": BASE.replace("reps = 1", "reps = 0"),
+        "reuse: only with train": BASE + 'reuse = "tiny"\n',
+        "is no other recipe a cell of this sweep trains": BASE.replace('"expert"', '"bevdriver"')
+        + 'train = "lmdrive-tiny"\nreuse = "tiny"\n',
         "not TOML": BASE + "[[cells\n",
     }
     for why, text in bad.items():
