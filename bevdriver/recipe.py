@@ -63,13 +63,16 @@ class Recipe:
     tune: TrainConfig | None = None
     rounds: tuple[Round, ...] = ()
     llm_steps: int = 300
+    end_to_end: TrainConfig | None = None  # stage 3 after the others: the encoder trained by the driving loss too
     towns: tuple[str, ...] = TINY_TOWNS
+    holdout_town05: bool = True  # the collection never drives Town05 (LangAuto's holdout), even if towns has it
     count: int = 1  # routes per town and tier in the expert's collection
     collect: CollectConfig = RECOVERY
     workers: int = 2  # collection processes
 
     def __post_init__(self):
-        for field, stage in (("encoder", "encoder"), ("pipeline", "pipeline"), ("tune", "pipeline")):
+        for field, stage in (("encoder", "encoder"), ("pipeline", "pipeline"), ("tune", "pipeline"),
+                             ("end_to_end", "end_to_end")):
             cfg = getattr(self, field)
             if cfg is not None and cfg.stage != stage:
                 raise ValueError(f"Recipe.{field}: expected the {stage} stage, got {cfg.stage!r}")
@@ -83,7 +86,7 @@ class Recipe:
     def stages(self) -> list[str]:
         """The stage folders in order (each a folder of the recipe's DIR)."""
         return (["llm", "train", "encoder", "pipeline"] + (["tune"] if self.tune else [])
-                + [f"round{k}" for k in range(1, len(self.rounds) + 1)])
+                + [f"round{k}" for k in range(1, len(self.rounds) + 1)] + (["e2e"] if self.end_to_end else []))
 
 
 def _pipeline(**kw) -> TrainConfig:
@@ -106,6 +109,16 @@ PRESETS: dict[str, Recipe] = {r.name: r for r in (
            "and no LoRA (only the Q-Former's query side, the projection and the heads learn)",
            encoder=_ENCODER, pipeline=_pipeline(steps=2500, llm_train="frozen", **_OURS),
            tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", llm_train="frozen", **_OURS)),
+    Recipe("tiny-e2e", "the end-to-end ablation: tiny, then 500 steps of stage 3 (the encoder unfrozen and trained by "
+           "the driving loss from the images) at tiny's fine-tuning settings",
+           encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
+           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS),
+           end_to_end=dataclasses.replace(_pipeline(steps=500, warmup_steps=50, longitudinal_loss="l2", **_OURS),
+                                          stage="end_to_end")),
+    Recipe("tiny-town05", "the Town05-holdout ablation: tiny with Town05's routes in the collection too",
+           encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
+           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS),
+           towns=TINY_TOWNS + ("Town05",), holdout_town05=False),
     Recipe("tiny-dagger", "tiny, then the expert's plan as the target (it stops where the expert stops), braking "
            "windows drawn 3 times, and one distillation round driven by that checkpoint",
            encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
@@ -118,7 +131,7 @@ PRESETS: dict[str, Recipe] = {r.name: r for r in (
 def recipe_from_dict(d: dict) -> Recipe:
     """A Recipe from its ``to_dict`` (recipe.json); unknown keys raise."""
     d = dict(d)
-    for key in ("encoder", "pipeline", "tune"):
+    for key in ("encoder", "pipeline", "tune", "end_to_end"):
         if d.get(key) is not None:
             d[key] = TrainConfig.from_dict(d[key])
     d["rounds"] = tuple(from_known(Round, {**r, "train": TrainConfig.from_dict(r["train"])}, "Round")
@@ -127,6 +140,13 @@ def recipe_from_dict(d: dict) -> Recipe:
     if "collect" in d:
         d["collect"] = CollectConfig.from_dict(d["collect"])
     return from_known(Recipe, d, "Recipe")
+
+
+def _recipe_of(record: dict) -> Recipe | None:
+    try:
+        return recipe_from_dict(record.get("recipe", {}))
+    except (ValueError, TypeError, KeyError):
+        return None
 
 
 def _record(out: Path) -> dict:
@@ -138,8 +158,8 @@ def shared_stages(recipe: Recipe, other: Recipe) -> list[str]:
     """The leading stages two recipes run alike (the same settings for them and for every stage before):
     llm (its steps), train (towns, count, collection, workers), encoder (its training)."""
     same = [("llm", recipe.llm_steps == other.llm_steps),
-            ("train", (recipe.towns, recipe.count, recipe.collect, recipe.workers)
-             == (other.towns, other.count, other.collect, other.workers)),
+            ("train", (recipe.towns, recipe.holdout_town05, recipe.count, recipe.collect, recipe.workers)
+             == (other.towns, other.holdout_town05, other.count, other.collect, other.workers)),
             ("encoder", recipe.encoder == other.encoder)]
     return [name for name, _ok in itertools.takewhile(lambda kv: kv[1], same)]
 
@@ -175,7 +195,7 @@ def run_recipe(recipe: Recipe, out: Path, progress: bool = True, reuse: Path | N
         raise ValueError(f"{out}: exists and is not a folder (--out is the recipe's folder)")
     out.mkdir(parents=True, exist_ok=True)
     record = _record(out)
-    if record and record.get("recipe") != recipe.to_dict():
+    if record and _recipe_of(record) != recipe:  # (a record written before a field existed has its default)
         raise ValueError(f"{out} holds a run of another recipe ({record.get('name')!r} with other settings): "
                          "use a new --out folder")
     record = record or {"name": recipe.name, "recipe": recipe.to_dict(), "commit": code_commit(), "stages": {}}
@@ -198,8 +218,8 @@ def run_recipe(recipe: Recipe, out: Path, progress: bool = True, reuse: Path | N
         done(name, time.perf_counter() - t0)
 
     stage("llm", lambda: make_tiny_llm_folder(out / "llm", steps=recipe.llm_steps))
-    stage("train", lambda: collect(training_routes(recipe.towns, recipe.count, 0, "train"), out / "train",
-                                   recipe.collect, workers=recipe.workers, progress=progress))
+    stage("train", lambda: collect(training_routes(recipe.towns, recipe.count, 0, "train", recipe.holdout_town05),
+                                   out / "train", recipe.collect, workers=recipe.workers, progress=progress))
     encoder = dataclasses.replace(recipe.encoder, llm_path=str((out / "llm").resolve()))
     stage("encoder", lambda: train(encoder, out / "train", out / "encoder", progress=progress))
     cache = out / "pipeline" / "features"
@@ -218,12 +238,15 @@ def run_recipe(recipe: Recipe, out: Path, progress: bool = True, reuse: Path | N
         data.append(folder / "data")
 
         def one_round(folder=folder, cfg=cfg, rnd=rnd, student=student, data=tuple(data)):
-            collect(training_routes(recipe.towns, recipe.count, rnd.seed, "train"), folder / "data", cfg,
-                    workers=recipe.workers, progress=progress)
+            collect(training_routes(recipe.towns, recipe.count, rnd.seed, "train", recipe.holdout_town05),
+                    folder / "data", cfg, workers=recipe.workers, progress=progress)
             train(rnd.train, list(data), folder, init=str(student), progress=progress, cache=cache)
 
         stage(f"round{k}", one_round)
         last = folder / "checkpoint"
+    if recipe.end_to_end is not None:  # from the images (no token cache: the encoder is what trains)
+        stage("e2e", lambda: train(recipe.end_to_end, data, out / "e2e", init=str(last), progress=progress))
+        last = out / "e2e" / "checkpoint"
     return last
 
 

@@ -20,6 +20,15 @@ def test_every_preset_says_every_stage_and_round_trips():
     assert paper.encoder.road_weight == 0 and paper.pipeline.max_speed_mps == 0 and not paper.collect.disturb_min_fraction < 1
     assert tiny.tune is not None and tiny.pipeline.waypoint_prior == "speed" and tiny.pipeline.max_speed_mps == 4.0
     assert PRESETS["tiny-dagger"].rounds[0].train.waypoint_target == "plan"  # a student's own path is no target
+    e2e, town05 = PRESETS["tiny-e2e"], PRESETS["tiny-town05"]
+    assert e2e.stages()[-1] == "e2e" and e2e.end_to_end.stage == "end_to_end"
+    assert "Town05" in town05.towns and not town05.holdout_town05 and PRESETS["tiny"].holdout_town05
+    from bevdriver.recipe import shared_stages
+
+    assert shared_stages(e2e, tiny) == ["llm", "train", "encoder"] == shared_stages(PRESETS["lmdrive-tiny"], tiny)
+    assert shared_stages(town05, tiny) == ["llm"]  # another collection, so another encoder
+    old = {k: v for k, v in tiny.to_dict().items() if k not in ("end_to_end", "holdout_town05")}
+    assert recipe_from_dict(old) == tiny  # a record from before those fields is the same recipe
     with pytest.raises(ValueError, match="unknown Recipe keys"):
         recipe_from_dict({**tiny.to_dict(), "epochs": 3})
     with pytest.raises(ValueError, match="pipeline stage"):
@@ -65,8 +74,10 @@ def test_a_recipe_runs_from_nothing_through_a_distillation_round_and_resumes(tmp
     from bevdriver.checkpoint import load_checkpoint
 
     frozen = dataclasses.replace(micro, name="micro-frozen", rounds=(),
-                                 pipeline=dataclasses.replace(pipe, llm_train="frozen"))
+                                 pipeline=dataclasses.replace(pipe, llm_train="frozen"),
+                                 end_to_end=TrainConfig(stage="end_to_end", steps=1, llm_train="frozen", **SMALL))
     last = run_recipe(frozen, tmp_path / "frozen", progress=False, reuse=tmp_path)
+    assert last == tmp_path / "frozen" / "e2e" / "checkpoint"  # stage 3 last, from the images
     for name in ("llm", "train", "encoder"):
         assert (tmp_path / "frozen" / name).is_symlink()
     assert json.loads((tmp_path / "frozen" / "recipe.json").read_text())["stages"]["encoder"]["reused"]
@@ -78,3 +89,5 @@ def test_a_recipe_runs_from_nothing_through_a_distillation_round_and_resumes(tmp
     for n, p in model.llm.named_parameters():  # the LLM's weights are the pretrained ones, untouched
         assert torch.equal(p, llm_base[n]), n
     assert not torch.equal(model.proj.weight, base.proj.weight)  # what the frozen layout trains did move
+    assert any(not torch.equal(a, b) for a, b in zip(model.encoder.state_dict().values(),
+                                                    base.encoder.state_dict().values()))  # stage 3 moved the encoder
