@@ -441,9 +441,13 @@ def _sweep(args) -> int:
     sweep = load_sweep(Path(args.file))
     out = Path(args.out or Path("out") / "sweeps" / sweep.name)
 
+    imported: set[str] = set()
+
     def check_run(argv: list[str]) -> None:  # the cell's arguments and its agent's class, before anything runs
         parsed = build_parser().parse_args(["run", *argv])
-        check_agent_importable(parsed.agent)
+        if parsed.agent not in imported:  # (each agent once: a bevdriver import takes seconds)
+            check_agent_importable(parsed.agent)
+            imported.add(parsed.agent)
 
     def run_cell(argv: list[str]) -> int:  # the cell's table and messages go to its run.log, the sweep's lines here
         import contextlib
