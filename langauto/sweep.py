@@ -361,7 +361,9 @@ def run_sweep(sweep: Sweep, out: Path, run_cell, check_run, *, workers: int | No
             code = run_cell(argv)
             wall = round(time.perf_counter() - t0, 1)
             if code != 0:
-                raise RuntimeError(f"langauto run exited {code} (its error is above)")
+                said = [ln for ln in (folder / "run.log").read_text().splitlines() if ln.strip()] \
+                    if (folder / "run.log").exists() else []
+                raise RuntimeError(f"langauto run exited {code}" + (f": {said[-1].strip()}" if said else ""))
             state.set(c.name, status="done", wall_s=wall)
             log(f"{head}: done in {wall:.0f} s ({cell_ds(folder)})")
         except Exception as exc:  # one cell's failure is that cell's; the sweep goes on

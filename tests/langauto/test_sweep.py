@@ -119,6 +119,7 @@ def test_the_smoke_sweep_runs_resumes_and_reports(tmp_path, capsys):
     assert cli(["sweep", str(f), "--out", str(tmp_path / "bad")]) == 1
     said = capsys.readouterr().out
     assert "[1/2] e: done" in said and "[2/2] x: failed" in said and "failed: x" in said
+    assert "malformed hello" in said  # the run's own error, from the cell's run.log
     # another sweep's folder is refused
     assert cli(["sweep", str(f), "--out", str(out)]) == 1
     assert "holds the sweep 'smoke'" in capsys.readouterr().err
