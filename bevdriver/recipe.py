@@ -156,17 +156,26 @@ def _record(out: Path) -> dict:
 
 def shared_stages(recipe: Recipe, other: Recipe) -> list[str]:
     """The leading stages two recipes run alike (the same settings for them and for every stage before):
-    llm (its steps), train (towns, count, collection, workers), encoder (its training)."""
+    llm (its steps), train (towns, holdout, count, collection, workers), encoder, pipeline, tune and the
+    rounds, in that order."""
     same = [("llm", recipe.llm_steps == other.llm_steps),
             ("train", (recipe.towns, recipe.holdout_town05, recipe.count, recipe.collect, recipe.workers)
              == (other.towns, other.holdout_town05, other.count, other.collect, other.workers)),
-            ("encoder", recipe.encoder == other.encoder)]
+            ("encoder", recipe.encoder == other.encoder),
+            ("pipeline", recipe.pipeline == other.pipeline)]
+    if recipe.tune is not None:
+        same.append(("tune", recipe.tune == other.tune))
+    elif other.tune is not None:
+        same.append(("tune", False))
+    for k, rnd in enumerate(recipe.rounds, 1):
+        same.append((f"round{k}", k <= len(other.rounds) and other.rounds[k - 1] == rnd))
     return [name for name, _ok in itertools.takewhile(lambda kv: kv[1], same)]
 
 
 def reuse_stages(recipe: Recipe, out: Path, source: Path) -> list[str]:
     """Link into ``out`` the finished stages of the recipe folder ``source`` that ``recipe`` would run alike
-    (``shared_stages``), recorded as done there; returns their names. A stage ``out`` has already is kept."""
+    (``shared_stages``); returns their names. A stage folder ``out`` has of its own (not a link to
+    ``source``'s) ends the linking there: what it holds is this recipe's."""
     src = _record(Path(source))
     if not src:
         raise ValueError(f"{source}: no recipe.json (not a recipe's folder)")
@@ -174,9 +183,13 @@ def reuse_stages(recipe: Recipe, out: Path, source: Path) -> list[str]:
     for name in shared_stages(recipe, recipe_from_dict(src["recipe"])):
         if name not in src["stages"]:
             break
-        target = out / name
-        if not target.exists():
-            target.symlink_to((Path(source) / name).resolve(), target_is_directory=True)
+        target, origin = out / name, (Path(source) / name).resolve()
+        if target.is_symlink() and target.resolve() == origin:
+            linked.append(name)
+            continue
+        if target.exists() or target.is_symlink():
+            break
+        target.symlink_to(origin, target_is_directory=True)
         linked.append(name)
     return linked
 
@@ -203,6 +216,9 @@ def run_recipe(recipe: Recipe, out: Path, progress: bool = True, reuse: Path | N
         for name in reuse_stages(recipe, out, reuse):
             record["stages"].setdefault(name, {"seconds": 0.0, "commit": code_commit(),
                                                "reused": str(Path(reuse).resolve())})
+        tmp = out / "recipe.json.tmp"  # written now: a rerun without --reuse must not train into the links
+        tmp.write_text(json.dumps(record, indent=1))
+        tmp.replace(out / "recipe.json")
 
     def done(stage: str, seconds: float) -> None:
         record["stages"][stage] = {"seconds": round(seconds, 1), "commit": code_commit()}

@@ -2,8 +2,10 @@
 ``scores`` / ``infractions`` JSON that leaderboard tools read): a pure function of the rows.
 
 Each (route, repetition) is a record, indexed in the run's order; the global record averages the
-scores over the records and gives each infraction class per km driven, as the leaderboard's
-``compute_global_statistics`` does. Our counts become that many entries of the class's message list.
+scores over the records and each infraction class's rate per km, as the leaderboard 1.0's
+``compute_global_statistics`` does: per record, its count over the kilometres its completion covers
+(RC x route length, at least 1 m), averaged over the records. Our counts become that many entries of
+the class's message list.
 """
 
 from __future__ import annotations
@@ -51,13 +53,14 @@ def record(index: int, row: dict) -> dict:
                      "duration_system": row.get("wall_s", 0.0)}}
 
 
-def results_json(rows: list[dict], total: int | None = None) -> dict:
-    """The leaderboard's results file for ``rows`` (``total``: the records the run was to have; default all)."""
+def results_json(rows: list[dict], total: int | None = None, finished: bool = True) -> dict:
+    """The leaderboard's results file for ``rows`` (``total``: the records the run was to have, default all;
+    ``finished``: whether the run has ended: "Finished" or "Started")."""
     rows = sorted(rows, key=lambda r: (r["rep"], r["route_id"]))
     records = [record(k, r) for k, r in enumerate(rows)]
     n = max(len(records), 1)
-    km = max(sum(r.get("distance_m", 0.0) for r in rows) / 1000.0, 1e-6)
-    per_km = {k: sum(len(rec["infractions"][k]) for rec in records) / km for k in KEYS}
+    kms = [max(rec["scores"]["score_route"] / 100.0 * rec["meta"]["route_length"] / 1000.0, 0.001) for rec in records]
+    per_km = {k: sum(len(rec["infractions"][k]) / km for rec, km in zip(records, kms)) / n for k in KEYS}
     scores = {s: sum(rec["scores"][s] for rec in records) / n for s in ("score_composed", "score_route", "score_penalty")}
     glob = {"index": -1, "route_id": -1, "status": "Completed" if all(r["status"] == "Completed" for r in rows)
             else "Failed", "infractions": per_km, "scores": scores,
@@ -70,12 +73,12 @@ def results_json(rows: list[dict], total: int | None = None) -> dict:
     done = len(records)
     return {"_checkpoint": {"global_record": glob, "progress": [done, total if total is not None else done],
                             "records": records},
-            "entry_status": "Finished" if total is None or done >= total else "Started",
+            "entry_status": "Finished" if finished and (total is None or done >= total) else "Started",
             "eligible": all(r.get("access", "sensors") == "sensors" for r in rows),
             "sensors": [], "values": values, "labels": list(LABELS)}
 
 
-def write_results_json(rows: list[dict], path: Path) -> Path:
+def write_results_json(rows: list[dict], path: Path, finished: bool = True) -> Path:
     path = Path(path)
-    path.write_text(json.dumps(results_json(rows), indent=2))
+    path.write_text(json.dumps(results_json(rows, finished=finished), indent=2))
     return path

@@ -227,7 +227,7 @@ def instruction_following(log: EpisodeLog) -> dict[str, list[int]]:
     done (the end of the junction it names, the end of a lane change's window). It is carried out
     when, there, the ego is on the route's lanes within 1.5 m of the route centreline, which carries
     the manoeuvre (the turn at that junction, the lane after the change). "Start driving" and
-    follow-the-road instructions are not counted.
+    follow-the-road instructions are not counted, nor reminders (the same manoeuvre asked for again).
     """
     if not log.timeline or not log.steps or not log.waypoint_s_m:
         return {}
@@ -238,7 +238,7 @@ def instruction_following(log: EpisodeLog) -> dict[str, list[int]]:
     out: dict[str, list[int]] = {}
     for ins in log.timeline:
         family = ins["family"].removesuffix("d")  # a distance variant counts with its family
-        if ins.get("misleading") or family in ("Other", "Follow-02", "Notice"):
+        if ins.get("misleading") or ins.get("reminder") or family in ("Other", "Follow-02", "Notice"):
             continue
         target = int(np.searchsorted(wp_s, ins["end_s_m"]))
         if target >= len(wp_s) or target <= 0:

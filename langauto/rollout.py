@@ -128,7 +128,8 @@ def start_course(world: World, route: Route, rep: int, seed: int, instructions: 
     nodes = sorted({s.node_id for s in world.plan.steps if s.kind == "junction"})
     instructor = Instructor(route, instructions, seed, instruction_context(world))
     timeline = [{"id": t.id, "family": t.family, "start_s_m": t.start_s_m, "end_s_m": t.end_s_m,
-                 "misleading": t.misleading} for t in instructor.timeline]
+                 "misleading": t.misleading, **({"reminder": True} if t.reminder else {})}
+                for t in instructor.timeline]
     log = EpisodeLog(route.id, route.town, route.tier, rep, seed, DT_S,
                      [tuple(w) for w in framed.waypoints.tolist()], list(route.edges), nodes, framed.stop_lines,
                      timeline=timeline, waypoint_s_m=[float(v) for v in framed.waypoint_s_m])

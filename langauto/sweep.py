@@ -99,6 +99,7 @@ class Sweep:
     tables: tuple[Table, ...] = ()
     workers: int = 2
     source: str = ""  # the file it was read from
+    text: str = ""  # the file's text (written into the sweep's folder)
 
     def cell(self, name: str) -> Cell:
         return next(c for c in self.cells if c.name == name)
@@ -222,10 +223,12 @@ def parse_sweep(text: str, source: str = "sweep") -> Sweep:
             varied = one.pop("_varied", ())
             cells.append(replace(_cell(where, {**defaults, **one}), varied=varied))
     trained = {c.train for c in cells if c.train}
-    for c in cells:
+    for k, c in enumerate(cells):
         if c.reuse and (c.reuse not in trained or c.reuse == c.train):
             raise _fail(f"{source}: cell {c.name}: reuse", f"{c.reuse!r} is no other recipe a cell of this sweep "
                                                            f"trains (trained: {', '.join(sorted(trained))})")
+        if c.reuse and not any(e.train == c.reuse for e in cells[:k]):
+            raise _fail(f"{source}: cell {c.name}: reuse", f"the cell that trains {c.reuse!r} must come before it")
     names = [c.name for c in cells]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
@@ -244,7 +247,7 @@ def parse_sweep(text: str, source: str = "sweep") -> Sweep:
                 raise _fail(f"{where}.cells", f"{pattern!r} names no cell (cells: {', '.join(names)})")
             chosen += hit
         tables.append(Table(td["title"], tuple(chosen), _strings(f"{where}.tiers", td.get("tiers", []), TIERS)))
-    return Sweep(d["name"], tuple(cells), tuple(tables), workers, source)
+    return Sweep(d["name"], tuple(cells), tuple(tables), workers, source, text)
 
 
 def load_sweep(path: Path) -> Sweep:
@@ -331,7 +334,7 @@ def run_sweep(sweep: Sweep, out: Path, run_cell, check_run, *, workers: int | No
     workers = workers or sweep.workers
     check_sweep(sweep, out, check_run, workers, backend, address)
     (out / "cells").mkdir(parents=True, exist_ok=True)
-    (out / "sweep.toml").write_text(Path(sweep.source).read_text() if Path(sweep.source).is_file() else "")
+    (out / "sweep.toml").write_text(sweep.text)
     state = SweepState.read(out / "sweep.json")
     trained: dict[str, str] = {}
     n = len(sweep.cells)
@@ -342,17 +345,19 @@ def run_sweep(sweep: Sweep, out: Path, run_cell, check_run, *, workers: int | No
         try:
             ckpt = ""
             if c.train:
+                if trained.get(c.train) == "":
+                    raise RuntimeError(f"the recipe {c.train!r} failed above")
                 if c.train not in trained:
                     state.set(c.name, status="training")
                     log(f"{head}: training {c.train}")
-                    if c.reuse and c.reuse not in trained:  # the recipe it links from goes first
-                        raise RuntimeError(f"reuse {c.reuse!r}: that recipe has not been trained in this sweep yet "
-                                           "(put its cell first)")
+                    if c.reuse and not trained.get(c.reuse):  # the recipe it links from (an earlier cell's) failed
+                        raise RuntimeError(f"reuse {c.reuse!r}: that recipe's training failed")
                     trained[c.train] = _train(c.train, out / "train" / c.train, log,
                                               out / "train" / c.reuse if c.reuse else None)
                 ckpt = trained[c.train]
             argv = c.run_argv(folder, workers, backend, address, ckpt)
             if before.get("status") == "done" and before.get("argv") == argv and (folder / "results.jsonl").exists():
+                state.set(c.name, status="done")  # (back from "training", where its recipe was only looked at)
                 log(f"{head}: done (skipped: {cell_ds(folder)})")
                 continue
             state.set(c.name, status="running", argv=argv, error="")
@@ -360,6 +365,9 @@ def run_sweep(sweep: Sweep, out: Path, run_cell, check_run, *, workers: int | No
             t0 = time.perf_counter()
             code = run_cell(argv)
             wall = round(time.perf_counter() - t0, 1)
+            if code == 130:  # interrupted (Ctrl-C): the sweep stops, the cell resumes next time
+                state.set(c.name, status="pending")
+                raise KeyboardInterrupt
             if code != 0:
                 said = [ln for ln in (folder / "run.log").read_text().splitlines() if ln.strip()] \
                     if (folder / "run.log").exists() else []
@@ -369,8 +377,10 @@ def run_sweep(sweep: Sweep, out: Path, run_cell, check_run, *, workers: int | No
         except Exception as exc:  # one cell's failure is that cell's; the sweep goes on
             state.set(c.name, status="failed", error=one_line(exc))
             log(f"{head}: failed: {one_line(exc)}")
+            if c.train and c.train not in trained:  # its recipe failed: the cells that need it fail at once
+                trained[c.train] = ""
     statuses = {c.name: state.cells.get(c.name, {}).get("status", "pending") for c in sweep.cells}
     done = sum(s == "done" for s in statuses.values())
-    log(f"{sweep.name}: {done} of {n} cells done" + (f", failed: {', '.join(x for x, s in statuses.items() if s == 'failed')}"
-                                                      if done < n else ""))
+    failed = [x for x, s in statuses.items() if s == "failed"]
+    log(f"{sweep.name}: {done} of {n} cells done" + (f", failed: {', '.join(failed)}" if failed else ""))
     return statuses

@@ -12,6 +12,7 @@ the DS-vs-frequency table and plot.
 from __future__ import annotations
 
 import csv
+import json
 import math
 from pathlib import Path
 
@@ -36,6 +37,9 @@ def _verdict(tier: str, entries: list[tuple[str, dict]]) -> tuple[str, str]:
     """(the cell whose DS interval clears every other's, or ''; the sentence saying so)."""
     if len(entries) < 2:
         return "", ""
+    bare = [name for name, s in entries if s["interval"] == "none"]
+    if bare:  # one route once has no interval at all: nothing to compare with
+        return "", f"{tier}: no interval for {', '.join(bare)} (one route once): no winner on this evidence"
     ranked = sorted(entries, key=lambda e: -e[1]["DS"])
     (best, b), rest = ranked[0], ranked[1:]
     overlap = [name for name, s in rest if s["DS"] + s["DS_ci95"] >= b["DS"] - b["DS_ci95"]]
@@ -74,7 +78,15 @@ def table_md(table: Table, runs: dict[str, list[dict]], sweep: Sweep) -> list[st
 
 def _curve_key(c: Cell) -> tuple:
     return (c.agent, c.checkpoint, c.train, c.instructions, c.tiers, c.towns, c.route_seed, c.scenarios,
-            c.agent_options)
+            json.dumps(c.agent_options, sort_keys=True))
+
+
+def _curve_label(key: tuple, keys: list[tuple]) -> str:
+    """``agent (instructions)``, with whatever else tells this curve from the others (tiers, checkpoint, ...)."""
+    names = ("agent", "checkpoint", "train", "instructions", "tiers", "towns", "route_seed", "scenarios", "options")
+    differ = [i for i in range(len(names)) if len({k[i] for k in keys}) > 1 and i not in (0, 3)]
+    extra = [f"{names[i]} {'+'.join(key[i]) if isinstance(key[i], tuple) else key[i]}" for i in differ]
+    return f"{key[0]} ({', '.join([key[3], *extra])})"
 
 
 def frequency_curves(sweep: Sweep, runs: dict[str, list[dict]]) -> dict[str, list[tuple[float, dict, str]]]:
@@ -89,7 +101,7 @@ def frequency_curves(sweep: Sweep, runs: dict[str, list[dict]]) -> dict[str, lis
             pts = groups.setdefault(_curve_key(c), [])
             if all(f != c.frequency for f, _s, _n in pts):
                 pts.append((c.frequency, line, c.name))
-    return {f"{k[0]} ({k[3]})": sorted(v, key=lambda e: e[0]) for k, v in groups.items()}
+    return {_curve_label(k, list(groups)): sorted(v, key=lambda e: e[0]) for k, v in groups.items()}
 
 
 def sweep_report(out: Path) -> tuple[str, dict[str, Path]]:
@@ -97,13 +109,15 @@ def sweep_report(out: Path) -> tuple[str, dict[str, Path]]:
     Markdown and the paths written."""
     out = Path(out)
     sweep = parse_sweep((out / "sweep.toml").read_text(), str(out / "sweep.toml"))
-    state = SweepState.read(out / "sweep.json")
+    state = SweepState.read(out / "sweep.json")  # (read before the leaderboard files, which say if a cell is done)
     runs, paths = {}, {}
     for c in sweep.cells:
         f = out / "cells" / c.name / "results.jsonl"
         runs[c.name] = read_results(f) if f.exists() else []
-        if runs[c.name]:
-            paths[f"leaderboard_{c.name}"] = write_results_json(runs[c.name], f.parent / "leaderboard.json")
+        if runs[c.name]:  # a cell not done yet is an unfinished entry (its progress counts what it has)
+            done = state.cells.get(c.name, {}).get("status") == "done"
+            paths[f"leaderboard_{c.name}"] = write_results_json(runs[c.name], f.parent / "leaderboard.json",
+                                                                finished=done)
     md = [f"# Sweep {sweep.name}", "", "| cell | agent | status | rows | wall (s) |", "|---|---|---|---|---|"]
     for c in sweep.cells:
         st = state.cells.get(c.name, {})

@@ -25,7 +25,8 @@ def test_every_preset_says_every_stage_and_round_trips():
     assert "Town05" in town05.towns and not town05.holdout_town05 and PRESETS["tiny"].holdout_town05
     from bevdriver.recipe import shared_stages
 
-    assert shared_stages(e2e, tiny) == ["llm", "train", "encoder"] == shared_stages(PRESETS["lmdrive-tiny"], tiny)
+    assert shared_stages(e2e, tiny) == tiny.stages()  # tiny, then stage 3: with --reuse only stage 3 runs
+    assert shared_stages(PRESETS["lmdrive-tiny"], tiny) == ["llm", "train", "encoder"]
     assert shared_stages(town05, tiny) == ["llm"]  # another collection, so another encoder
     old = {k: v for k, v in tiny.to_dict().items() if k not in ("end_to_end", "holdout_town05")}
     assert recipe_from_dict(old) == tiny  # a record from before those fields is the same recipe

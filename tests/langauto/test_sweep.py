@@ -77,7 +77,9 @@ def test_the_leaderboard_layout_of_a_cell_is_its_rows():
     assert recs[0]["infractions"]["collisions_vehicle"] == ["Agent collided against object with type=vehicle"]
     assert len(recs[1]["infractions"]["red_light"]) == 2 and recs[1]["infractions"]["route_timeout"]
     g = lb["_checkpoint"]["global_record"]
-    assert g["scores"]["score_composed"] == 40.0 and g["infractions"]["red_light"] == 2.0  # 2 over 1 km
+    assert g["scores"]["score_composed"] == 40.0
+    # the leaderboard's rate: per route, its count over the km its completion covers, averaged over the routes
+    assert g["infractions"]["red_light"] == pytest.approx((0 + 2 / (0.40 * 0.9)) / 2)
     assert g["status"] == "Failed" and lb["values"][0] == "40.000" and lb["eligible"]
     assert len(lb["labels"]) == len(lb["values"])
 
@@ -138,3 +140,59 @@ def test_a_sweep_on_ray_gives_the_local_rows(tmp_path):
         assert strip(read_results(tmp_path / "ray" / "cells" / name / "results.jsonl")) == strip(
             read_results(tmp_path / "local" / "cells" / name / "results.jsonl"))
     shutil.rmtree(tmp_path / "ray")
+
+
+def test_trained_cells_train_once_stay_done_and_fail_together_when_their_recipe_fails(tmp_path, monkeypatch):
+    """The sweep's bookkeeping around `train` (the recipe's own run is bevdriver's, tested in test_recipe):
+    each recipe trains once per sweep run, a done cell stays done on the next run, a recipe that fails fails
+    the cells that need it without training again, and `reuse` must follow the cell that trains its recipe."""
+    import langauto.sweep as S
+
+    text = ('name = "t"\nreps = 1\n[[cells]]\nname = "a"\nagent = "bevdriver"\ntrain = "tiny"\n'
+            '[[cells]]\nname = "b"\nagent = "bevdriver"\ntrain = "lmdrive-tiny"\nreuse = "tiny"\n'
+            '[[cells]]\nname = "c"\nagent = "bevdriver"\ntrain = "tiny"\ninstructions = "no_mislead"\n')
+    sweep = parse_sweep(text, "t.toml")
+    trained = []
+
+    def fake_train(recipe, folder, log, reuse=None):
+        trained.append((recipe, reuse.name if reuse else None))
+        return str(folder / "checkpoint")
+
+    def run_cell(argv):  # writes what a run writes: one row into its folder
+        out = Path(argv[argv.index("--out") + 1])
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "results.jsonl").write_text(json.dumps({"route_id": "r", "rep": 0, "ds": 50.0}) + "\n")
+        return 0
+
+    monkeypatch.setattr(S, "_train", fake_train)
+    assert S.run_sweep(sweep, tmp_path / "s", run_cell, lambda argv: None, log=lambda s: None) == dict.fromkeys("abc", "done")
+    assert trained == [("tiny", None), ("lmdrive-tiny", "tiny")]
+    assert S.run_sweep(sweep, tmp_path / "s", run_cell, lambda argv: None, log=lambda s: None) == dict.fromkeys("abc", "done")
+    assert json.loads((tmp_path / "s" / "sweep.json").read_text())["cells"]["a"]["status"] == "done"
+
+    def failing_train(recipe, folder, log, reuse=None):
+        trained.append(recipe)
+        raise RuntimeError("bevdriver recipe tiny failed: out of disk")
+
+    trained.clear()
+    monkeypatch.setattr(S, "_train", failing_train)
+    said = []
+    assert S.run_sweep(sweep, tmp_path / "f", run_cell, lambda argv: None, log=said.append) == dict.fromkeys("abc", "failed")
+    assert trained == ["tiny"]  # tried once; b (which links from it) and c (which needs it) fail at once
+    assert "failed: a, b, c" in said[-1]
+    with pytest.raises(InputError, match="must come before it"):
+        parse_sweep(text.replace('name = "a"', 'name = "z"').replace(
+            '[[cells]]\nname = "z"\nagent = "bevdriver"\ntrain = "tiny"\n', "") + '[[cells]]\nname = "a"\n'
+                    'agent = "bevdriver"\ntrain = "tiny"\n', "t.toml")
+
+
+def test_a_winner_only_where_its_interval_clears_the_others():
+    from langauto.sweep_report import _verdict
+
+    def line(ds, half, where="reps"):
+        return {"DS": ds, "DS_ci95": half, "interval": where}
+
+    assert _verdict("tiny", [("a", line(80.0, 5.0)), ("b", line(60.0, 5.0))])[0] == "a"
+    assert _verdict("tiny", [("a", line(80.0, 15.0)), ("b", line(60.0, 6.0))])[0] == ""  # 65 <= 66: they overlap
+    winner, said = _verdict("tiny", [("a", line(50.0, 0.0, "none")), ("b", line(49.0, 0.0, "none"))])
+    assert winner == "" and "no interval" in said  # one route once: no evidence either way
