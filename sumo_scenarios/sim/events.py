@@ -150,6 +150,8 @@ class _CutIn(_Event):
             return
         n = libsumo.edge.getLaneNumber(sp.edge)
         ego_lane = libsumo.vehicle.getLaneIndex(EGO_ID)
+        if not 0 <= ego_lane < n:  # the ego is off the edge's lanes (an agent drifting): SUMO gives no index
+            return
         pos = libsumo.vehicle.getLanePosition(EGO_ID)
         lane_len = libsumo.lane.getLength(f"{sp.edge}_{ego_lane}")
         if pos < sp.pos_m or pos + sp.ahead_m + 10.0 > lane_len:
