@@ -149,6 +149,12 @@ def _recipe_of(record: dict) -> Recipe | None:
         return None
 
 
+def _write_record(out: Path, record: dict) -> None:
+    tmp = out / "recipe.json.tmp"
+    tmp.write_text(json.dumps(record, indent=1))
+    tmp.replace(out / "recipe.json")
+
+
 def _record(out: Path) -> dict:
     f = out / "recipe.json"
     return D.read_json(f) if f.exists() else {}
@@ -216,15 +222,11 @@ def run_recipe(recipe: Recipe, out: Path, progress: bool = True, reuse: Path | N
         for name in reuse_stages(recipe, out, reuse):
             record["stages"].setdefault(name, {"seconds": 0.0, "commit": code_commit(),
                                                "reused": str(Path(reuse).resolve())})
-        tmp = out / "recipe.json.tmp"  # written now: a rerun without --reuse must not train into the links
-        tmp.write_text(json.dumps(record, indent=1))
-        tmp.replace(out / "recipe.json")
+        _write_record(out, record)  # now: a rerun without --reuse must not train into the links
 
     def done(stage: str, seconds: float) -> None:
         record["stages"][stage] = {"seconds": round(seconds, 1), "commit": code_commit()}
-        tmp = out / "recipe.json.tmp"
-        tmp.write_text(json.dumps(record, indent=1))
-        tmp.replace(out / "recipe.json")
+        _write_record(out, record)
 
     def stage(name: str, fn) -> None:
         if name in record["stages"]:

@@ -140,7 +140,7 @@ def make_timeline(route: Route, cfg: InstructionConfig, seed: int, context: dict
     mans = [m for m in route.manoeuvres if m.end_s_m > route.start_s_m]
     s = route.start_s_m
     last_turn_end = -math.inf
-    asked = []  # (manoeuvre or None for a stretch, next manoeuvre, given at, manoeuvre's start, stretch end)
+    asked = []  # (its instruction, manoeuvre or None for a stretch, next manoeuvre, given at, manoeuvre's start)
     i = 0
     while i < len(mans):
         m = mans[i]
@@ -155,7 +155,7 @@ def make_timeline(route: Route, cfg: InstructionConfig, seed: int, context: dict
                 iid, text = L.phrase(fam, rng, road=context.get("road_word", lambda s: "road")(begin),
                                      **({"x": dist} if dist else {}))
                 nav.append(TimedInstruction(iid, fam, text, begin, begin + length))
-                asked.append((None, None, begin, begin + length, begin + length))
+                asked.append((nav[-1], None, None, begin, begin + length))
             i += 1
             continue
         at = max(s, m.start_s_m - cfg.lead_m, route.start_s_m)
@@ -169,12 +169,12 @@ def make_timeline(route: Route, cfg: InstructionConfig, seed: int, context: dict
                 m = nxt
                 i = mans.index(nxt)
             nav.append(TimedInstruction(iid, fam, text, at, m.end_s_m))
-            asked.append((m0, nxt, at, m0.start_s_m, None))
+            asked.append((nav[-1], m0, nxt, at, m0.start_s_m))
         if m.is_turn:
             last_turn_end = m.end_s_m
         s = m.end_s_m
         i += 1
-    nav += _reminders(asked, nav, cfg, random.Random(f"{seed}:{route.id}:reminders"), context)
+    nav += _reminders(asked, cfg, random.Random(f"{seed}:{route.id}:reminders"), context)
     nav.sort(key=lambda t: t.start_s_m)
     misleading: dict[int, TimedInstruction] = {}
     for k, inst in enumerate(nav):
@@ -188,14 +188,14 @@ def make_timeline(route: Route, cfg: InstructionConfig, seed: int, context: dict
     return tuple(nav), misleading
 
 
-def _reminders(asked: list, nav: list[TimedInstruction], cfg: InstructionConfig, rng: random.Random,
+def _reminders(asked: list, cfg: InstructionConfig, rng: random.Random,
                context: dict) -> list[TimedInstruction]:
-    """The reminders of ``cfg.frequency`` above 1 for the instructions ``asked`` (make_timeline's), ``nav``
-    their instructions in the same order."""
+    """The reminders of ``cfg.frequency`` above 1 for the instructions ``asked`` (make_timeline's: each with
+    what it asks for and where)."""
     if cfg.frequency <= 1.0:
         return []
     out = []
-    for (m, nxt, at, until, stretch_end), first in zip(asked, nav):
+    for first, m, nxt, at, until in asked:
         extra = int(cfg.frequency) - 1 + (rng.random() < cfg.frequency - int(cfg.frequency))
         along = until - at < 5.0  # given as its manoeuvre begins (or in it, as a route begins): spread along it
         if along:
@@ -204,7 +204,7 @@ def _reminders(asked: list, nav: list[TimedInstruction], cfg: InstructionConfig,
             pos = at + (until - at) * j / (extra + 1)
             if m is None:  # a "follow the road" stretch
                 iid, text = L.phrase("Follow-02", rng, road=context.get("road_word", lambda s: "road")(pos))
-                out.append(TimedInstruction(iid, "Follow-02", text, pos, stretch_end, reminder=True))
+                out.append(TimedInstruction(iid, "Follow-02", text, pos, first.end_s_m, reminder=True))
                 continue
             dist = int(round(until - pos)) if until - pos >= 8.0 and not along else None
             iid, text, fam = _nav(m, nxt, dist, rng, cfg)

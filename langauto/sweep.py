@@ -41,6 +41,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from langauto.errors import InputError, one_line
+from langauto.runner import read_results
 
 TIERS = ("tiny", "short", "long")
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.=+-]{0,79}$")
@@ -321,8 +322,7 @@ def _train(recipe: str, folder: Path, log, reuse: Path | None = None) -> str:
 
 
 def cell_ds(folder: Path) -> str:
-    rows = [json.loads(line) for line in (folder / "results.jsonl").read_text().splitlines() if line.strip()] \
-        if (folder / "results.jsonl").exists() else []
+    rows = read_results(folder / "results.jsonl")
     return f"DS {sum(r['ds'] for r in rows) / len(rows):.1f} over {len(rows)} rows" if rows else "no rows"
 
 

@@ -161,7 +161,8 @@ def test_trained_cells_train_once_stay_done_and_fail_together_when_their_recipe_
     def run_cell(argv):  # writes what a run writes: one row into its folder
         out = Path(argv[argv.index("--out") + 1])
         out.mkdir(parents=True, exist_ok=True)
-        (out / "results.jsonl").write_text(json.dumps({"route_id": "r", "rep": 0, "ds": 50.0}) + "\n")
+        row = {"route_id": "r", "rep": 0, "ds": 50.0, "rc": 100.0, "is": 0.5}
+        (out / "results.jsonl").write_text(json.dumps(row) + "\n")
         return 0
 
     monkeypatch.setattr(S, "_train", fake_train)
