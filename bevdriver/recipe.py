@@ -95,6 +95,7 @@ def _pipeline(**kw) -> TrainConfig:
 
 _ENCODER = TrainConfig(stage="encoder", steps=2500, batch_size=16, road_weight=1.0, lane_weight=1.0, **TRAINING)
 _OURS = dict(lateral_loss="l2", waypoint_prior="speed", waypoint_target="route", max_speed_mps=4.0)
+_NOSPEED = {**_OURS, "waypoint_prior": "none", "speed_input": "off"}
 
 PRESETS: dict[str, Recipe] = {r.name: r for r in (
     Recipe("paper", "the paper's plain settings: the four pre-training losses, L1 on the driven waypoints, no "
@@ -119,6 +120,10 @@ PRESETS: dict[str, Recipe] = {r.name: r for r in (
            encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
            tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS),
            towns=TINY_TOWNS + ("Town05",), holdout_town05=False),
+    Recipe("tiny-nospeed", "the speed-input ablation: tiny with a waypoint head that never reads the ego speed (and so "
+           "no speed prior): how fast to go must come from what the frames show",
+           encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_NOSPEED),
+           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_NOSPEED)),
     Recipe("tiny-dagger", "tiny, then the expert's plan as the target (it stops where the expert stops), braking "
            "windows drawn 3 times, and one distillation round driven by that checkpoint",
            encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
