@@ -3,7 +3,8 @@
 1. Drives the scenario once (the baseline, through the rollout) and keeps each step's world state and signal states.
 2. Default rig (4 x 160x120 cameras, 32 x 360 LiDAR), one process: frames/s, the full frame (labels,
    birdview, depth and semantic images) and the RGB + LiDAR a ``sensors`` agent reads alone
-   (``sensors_frame=``: its time over the full frame's; target <= 0.6).
+   (``sensors_frame=``: its time over the full frame's; target <= 0.6), and the same on the ``tiny``
+   rig, whose cameras are the tiny model's 128 x 96 (``tiny_sensors_frame=``).
 3. LMDrive rig at 224x224 (4 cameras, 64 x 900 LiDAR), one process: frames/s, and the same rays
    cast straight through Embree (the static town and the frame's actors, every ray through
    both, no shading, labels or culling): the ratio of a sensor frame to that raw cast.
@@ -62,7 +63,7 @@ def record_states(frames: int):
 def _init(files, rig_name: str, size: int) -> None:
     global _SENSORS
     from sumo_scenarios.sensors.render import Sensors
-    from sumo_scenarios.sensors.rig import RigConfig, lmdrive
+    from sumo_scenarios.sensors.rig import PRESETS, lmdrive
 
     _SENSORS = Sensors(files, lmdrive(size) if rig_name == "lmdrive" else RigConfig())
 
@@ -107,6 +108,13 @@ def main() -> None:
     fps_sensors = len(states) / (time.perf_counter() - t0)
     print(f"default rig, RGB + LiDAR only (what a sensors agent reads): {fps_sensors:6.1f} frames/s "
           f"(sensors_frame={fps_default / fps_sensors:.2f} x the full frame's time)")
+    _init(files, "tiny", 0)
+    t0 = time.perf_counter()
+    for st, sig in states:
+        _SENSORS.render(st, sig, labels=False)
+    fps_tiny = len(states) / (time.perf_counter() - t0)
+    print(f"tiny rig (cameras at the tiny model's 128 x 96), RGB + LiDAR only: {fps_tiny:6.1f} frames/s "
+          f"(tiny_sensors_frame={fps_default / fps_tiny:.2f} x the default rig's full frame)")
 
     _init(files, "lmdrive", args.size)
     sensors = _SENSORS

@@ -124,6 +124,12 @@ PRESETS: dict[str, Recipe] = {r.name: r for r in (
            "no speed prior): how fast to go must come from what the frames show",
            encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_NOSPEED),
            tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_NOSPEED)),
+    Recipe("tiny-nospeed-dagger", "tiny-nospeed, then one distillation round driven by its checkpoint: the expert's "
+           "plan as the target, braking windows and starts drawn twice",
+           encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_NOSPEED),
+           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_NOSPEED),
+           rounds=(Round(seed=1, train=_pipeline(steps=1500, warmup_steps=50, longitudinal_loss="l2", brake_repeat=2,
+                                                 go_repeat=2, **{**_NOSPEED, "waypoint_target": "plan"})),)),
     Recipe("tiny-dagger", "tiny, then the expert's plan as the target (it stops where the expert stops), braking "
            "windows drawn 3 times, and one distillation round driven by that checkpoint",
            encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),

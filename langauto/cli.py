@@ -20,6 +20,7 @@ from langauto.options import (Parser, agent_name, agent_option, existing_dir, ex
                               nonneg_int, out_dir, out_file, positive_float, positive_int, route_seed, run_dir, run_or_sweep_dir,
                               weather_name)
 
+RIGS = ("default", "tiny", "lmdrive")  # sumo_scenarios.sensors.rig.PRESETS' names (a test keeps them the same)
 MAX_REPS = 1000
 MAX_WORKERS = 256
 
@@ -608,7 +609,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--traffic-scale", type=nonneg_float(4.0), default=0.5,
                      help="share of LMDrive's background vehicles, in [0, 4]")
     run.add_argument("--pedestrians", type=nonneg_int(1000), default=40, help="pedestrians walking in the town")
-    run.add_argument("--rig", choices=["default", "lmdrive"],
+    run.add_argument("--rig", choices=RIGS,
                      help="sensor rig (default: the one the agent was trained on, if it says; else default)")
     run.add_argument("--rig-override", action="store_true",
                      help="render --rig even where the agent was trained on another rig")
@@ -679,7 +680,7 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--routes", type=existing_file, help="a route JSON instead of generated training routes")
     co.add_argument("--seed", type=nonneg_int(), default=0, help="route generation seed")
     co.add_argument("--no-holdout", action="store_true", help="let training use Town05")
-    co.add_argument("--rig", choices=["default", "lmdrive"], default="default", help="sensor rig")
+    co.add_argument("--rig", choices=RIGS, default="default", help="sensor rig")
     co.add_argument("--max-frames", type=positive_int(10**6), default=3000, help="per episode")
     co.add_argument("--disturb-every-s", type=positive_float(3600.0), default=8.0,
                     help="the expert's steering disturbances: about this often")
@@ -721,7 +722,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--weather", type=weather_name, help="a weather preset, e.g. HardRainNight (default: the scenario's)")
     r.add_argument("--step", type=nonneg_int(36000), default=50,
                    help="how many 0.1 s steps to drive before the picture (at most the scenario's duration)")
-    r.add_argument("--rig", choices=["default", "lmdrive"], default="default", help="sensor rig preset")
+    r.add_argument("--rig", choices=RIGS, default="default", help="sensor rig preset")
     r.add_argument("--out", type=out_file(".png"), default="sheet.png", help="PNG to write")
     r.add_argument("--record", type=out_file(".rrd"), help="also record every step of the run to this .rrd (rerun)")
     r.set_defaults(func=_render)

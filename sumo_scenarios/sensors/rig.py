@@ -1,4 +1,4 @@
-"""The sensor rig: LMDrive's geometry, a small CPU default and a named ``lmdrive`` preset.
+"""The sensor rig: LMDrive's geometry, a small CPU default and named ``tiny`` and ``lmdrive`` presets.
 
 Ego frame: x forward, y left, z up, origin at the centre of the ego's box on the road
 surface. Mounts are (x, y, z) metres and yaw degrees (+ left, as in this frame; LMDrive's
@@ -99,4 +99,6 @@ def lmdrive(size: int = 224) -> RigConfig:
     return RigConfig(cameras=_cams(size, size), lidar=LidarConfig(channels=64, azimuth_steps=900))
 
 
-PRESETS = {"default": RigConfig(), "lmdrive": lmdrive()}
+# tiny: the default rig with the cameras at the tiny model's own input size (BEVDriverConfig's image_hw,
+# 128 x 96), so nothing is rendered that the model shrinks away
+PRESETS = {"default": RigConfig(), "tiny": RigConfig(cameras=_cams(128, 96)), "lmdrive": lmdrive()}

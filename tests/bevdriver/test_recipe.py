@@ -31,6 +31,7 @@ def test_every_preset_says_every_stage_and_round_trips():
     assert {nospeed.pipeline.speed_input, nospeed.tune.speed_input, nospeed.pipeline.waypoint_prior} == {"off", "none"}
     assert dataclasses.replace(nospeed.pipeline, speed_input="on", waypoint_prior="speed") == tiny.pipeline
     assert shared_stages(nospeed, tiny) == ["llm", "train", "encoder"]
+    assert shared_stages(PRESETS["tiny-nospeed-dagger"], nospeed) == nospeed.stages()  # only its round runs
     assert shared_stages(town05, tiny) == ["llm"]  # another collection, so another encoder
     old = {k: v for k, v in tiny.to_dict().items() if k not in ("end_to_end", "holdout_town05")}
     assert recipe_from_dict(old) == tiny  # a record from before those fields is the same recipe

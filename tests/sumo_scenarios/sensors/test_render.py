@@ -151,6 +151,18 @@ def test_lmdrive_rig_shapes(road):
     assert np.all(np.linalg.norm(frame.lidar[:, :3] - (1.3, 0, 2.5), axis=1) <= 85.0 + 1e-3)
 
 
+def test_tiny_rig_renders_at_the_tiny_models_input_size(road):
+    from bevdriver.config import TINY
+    from langauto.cli import RIGS
+    from sumo_scenarios.sensors.rig import PRESETS
+
+    assert set(RIGS) == set(PRESETS)  # the CLI's --rig choices are the presets
+    tiny, default = PRESETS["tiny"], PRESETS["default"]
+    frame = Sensors(road, tiny).render(state())
+    assert all(c.rgb.shape == (*TINY.encoder.image_hw, 3) for c in frame.cameras.values())
+    assert [c.name for c in tiny.cameras] == [c.name for c in default.cameras] and tiny.lidar == default.lidar
+
+
 def test_scene_is_cached_and_labelled(road):
     a, b = load_scene(road), load_scene(road)
     assert np.array_equal(a.tris, b.tris) and np.array_equal(a.sem, b.sem)
