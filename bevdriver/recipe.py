@@ -130,12 +130,12 @@ PRESETS: dict[str, Recipe] = {r.name: r for r in (
            tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_NOSPEED),
            rounds=(Round(seed=1, train=_pipeline(steps=1500, warmup_steps=50, longitudinal_loss="l2", brake_repeat=2,
                                                  go_repeat=2, **{**_NOSPEED, "waypoint_target": "plan"})),)),
-    Recipe("tiny-dagger", "tiny, then the expert's plan as the target (it stops where the expert stops), braking "
-           "windows drawn 3 times, and one distillation round driven by that checkpoint",
+    Recipe("tiny-dagger", "tiny, then one distillation round driven by its checkpoint: the expert's plan as the "
+           "target (it stops where the expert stops), braking windows drawn twice and starts 4 times",
            encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
            tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS),
-           rounds=(Round(seed=1, train=_pipeline(steps=1500, warmup_steps=50, longitudinal_loss="l2", brake_repeat=3,
-                                                 **{**_OURS, "waypoint_target": "plan"})),)),
+           rounds=(Round(seed=1, train=_pipeline(steps=1500, warmup_steps=50, longitudinal_loss="l2", brake_repeat=2,
+                                                 go_repeat=4, **{**_OURS, "waypoint_target": "plan"})),)),
 )}
 
 
