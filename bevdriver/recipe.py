@@ -130,6 +130,11 @@ PRESETS: dict[str, Recipe] = {r.name: r for r in (
            tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_NOSPEED),
            rounds=(Round(seed=1, train=_pipeline(steps=1500, warmup_steps=50, longitudinal_loss="l2", brake_repeat=2,
                                                  go_repeat=2, **{**_NOSPEED, "waypoint_target": "plan"})),)),
+    Recipe("tiny-wide", "tiny on three times the routes (3 per town and tier) rendered on the tiny rig (the cameras "
+           "at the model's own 128 x 96), with 3,000 steps of stage 1 and of stage 2",
+           encoder=dataclasses.replace(_ENCODER, steps=3000), pipeline=_pipeline(steps=3000, **_OURS),
+           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS),
+           count=3, collect=dataclasses.replace(RECOVERY, rig="tiny")),
     Recipe("tiny-dagger", "tiny, then one distillation round driven by its checkpoint: the expert's plan as the "
            "target (it stops where the expert stops), braking windows drawn twice and starts 4 times",
            encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),

@@ -32,6 +32,8 @@ def test_every_preset_says_every_stage_and_round_trips():
     assert dataclasses.replace(nospeed.pipeline, speed_input="on", waypoint_prior="speed") == tiny.pipeline
     assert shared_stages(nospeed, tiny) == ["llm", "train", "encoder"]
     assert shared_stages(PRESETS["tiny-nospeed-dagger"], nospeed) == nospeed.stages()  # only its round runs
+    wide = PRESETS["tiny-wide"]  # more routes, on the rig of the model's own camera size
+    assert wide.count == 3 and wide.collect.rig == "tiny" and shared_stages(wide, tiny) == ["llm"]
     assert shared_stages(town05, tiny) == ["llm"]  # another collection, so another encoder
     old = {k: v for k, v in tiny.to_dict().items() if k not in ("end_to_end", "holdout_town05")}
     assert recipe_from_dict(old) == tiny  # a record from before those fields is the same recipe
@@ -54,9 +56,10 @@ def test_a_recipe_runs_from_nothing_through_a_distillation_round_and_resumes(tmp
     pipe = TrainConfig(stage="pipeline", steps=2, waypoint_target="plan", **SMALL)
     micro = Recipe("micro", "a test's", encoder=TrainConfig(stage="encoder", steps=2, **SMALL), pipeline=pipe,
                    rounds=(Round(seed=3, train=dataclasses.replace(pipe, brake_repeat=2), max_frames=40),),
-                   llm_steps=1, towns=("Town01",), collect=CollectConfig(max_frames=60), workers=1)
+                   llm_steps=1, towns=("Town01",), collect=CollectConfig(max_frames=60, rig="tiny"), workers=1)
     last = run_recipe(micro, tmp_path, progress=False)
     assert last == tmp_path / "round1" / "checkpoint" and (last / "weights.pt").exists()
+    assert json.loads((last / "config.json").read_text())["rig"] == "tiny"  # the tiny rig's data, all through
     record = json.loads((tmp_path / "recipe.json").read_text())
     assert list(record["stages"]) == micro.stages() == ["llm", "train", "encoder", "pipeline", "round1"]
     index = json.loads((tmp_path / "round1" / "data" / "index.json").read_text())
