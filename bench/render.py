@@ -65,7 +65,7 @@ def _init(files, rig_name: str, size: int) -> None:
     from sumo_scenarios.sensors.render import Sensors
     from sumo_scenarios.sensors.rig import PRESETS, lmdrive
 
-    _SENSORS = Sensors(files, lmdrive(size) if rig_name == "lmdrive" else RigConfig())
+    _SENSORS = Sensors(files, lmdrive(size) if rig_name == "lmdrive" else PRESETS[rig_name])
 
 
 def _render_chunk(items) -> int:
