@@ -95,13 +95,15 @@ def _pipeline(**kw) -> TrainConfig:
 
 _ENCODER = TrainConfig(stage="encoder", steps=2500, batch_size=16, road_weight=1.0, lane_weight=1.0, **TRAINING)
 _OURS = dict(lateral_loss="l2", waypoint_prior="speed", waypoint_target="route", max_speed_mps=4.0)
+_PAPER = dict(lateral_loss="l1", longitudinal_loss="l1", waypoint_prior="none", waypoint_target="driven",
+              max_speed_mps=0.0)
 _NOSPEED = {**_OURS, "waypoint_prior": "none", "speed_input": "off"}
 
 PRESETS: dict[str, Recipe] = {r.name: r for r in (
     Recipe("paper", "the paper's plain settings: the four pre-training losses, L1 on the driven waypoints, no "
            "speed prior, no speed cap, no fine-tuning, the expert's usual small disturbances",
            encoder=dataclasses.replace(_ENCODER, road_weight=0.0, lane_weight=0.0),
-           pipeline=_pipeline(steps=2500), collect=CollectConfig()),
+           pipeline=_pipeline(steps=2500, **_PAPER), collect=CollectConfig()),
     Recipe("tiny", "the committed checkpoint's: the road and lane targets, the recovery collection, centreline "
            "targets with the speed prior and a 4 m/s cap, then both coordinates' errors squared",
            encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),

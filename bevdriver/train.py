@@ -44,25 +44,26 @@ class TrainConfig:
     stage: str = "pipeline"  # encoder | pipeline | end_to_end
     preset: str = "tiny"  # the model preset when not starting from --init
     llm_path: str = ""  # a local HF causal-LM folder for the LLM (not starting from --init); "": the preset's
-    steps: int = 1000
+    steps: int = 2500
     batch_size: int = 8
     history: int = 16  # frames per training clip (<= the model's 40-frame history)
     clip_stride: int = 8  # a training window ends every this many frames of a clip (and at its end)
     lidar_points: int = 4096
     qformer: str = "query"  # query: the Q-Former's query side trained, MiniLM's text side kept | all
-    road_weight: float = 0.0  # stage 1 from a preset: the weight of the BEV road-layout loss (0: the paper's four)
-    lane_weight: float = 0.0  # stage 1: the weight of the lane-place loss (0: none, from --init too; recorder format 3)
-    lateral_loss: str = "l1"  # l1 (the paper's L1 on both coordinates) | l2: the lateral error squared
+    # the defaults are the committed checkpoint's recipe (bevdriver.recipe's ``tiny``; its ``paper`` says the paper's)
+    road_weight: float = 1.0  # stage 1 from a preset: the weight of the BEV road-layout loss (0: the paper's four)
+    lane_weight: float = 1.0  # stage 1: the weight of the lane-place loss (0: none, from --init too; recorder format 3)
+    lateral_loss: str = "l2"  # l1 (the paper's L1 on both coordinates) | l2: the lateral error squared
     longitudinal_loss: str = "l1"  # l1 (the paper's) | l2: the longitudinal error squared
     llm_train: str = "lora"  # lora: the LoRA adapters only (the paper's) | full: every LLM weight (a small LLM)
     #   | frozen: none, the adapters taken out (LMDrive's frozen LLM: only the Q-Former, projection and heads learn)
-    waypoint_target: str = "driven"  # stages 2-3: driven (the expert's future positions, LMDrive's) | route: moved
+    waypoint_target: str = "route"  # stages 2-3: driven (the expert's future positions, LMDrive's) | route: moved
     #   onto the route's centreline (recorder format 3), pointing back to the lane's centre from wherever the car is
     #   | plan: the expert's own plan at each frame (format 4), which stops where the expert stops
-    waypoint_prior: str = "none"  # stages 2-3: none | speed: the GRU head learns the change from driving on at the current speed
+    waypoint_prior: str = "speed"  # stages 2-3: none (the paper's) | speed: the GRU head learns the change from driving on at the current speed
     speed_input: str = "on"  # stages 2-3: on: the waypoint head reads the ego speed (the paper's) | off: never (a new
     #   head where --init's read it; how fast to go must come from what the model sees)
-    max_speed_mps: float = 0.0  # stages 2-3: the checkpoint's controller caps its desired speed here (0: --init's cap, if any)
+    max_speed_mps: float = 4.0  # stages 2-3: the checkpoint's controller caps its desired speed here (0: --init's cap, if any)
     brake_weight: float = 0.0  # stages 2-3: > 0 adds the brake flag (not the paper's): CE on the expert's brake x this
     #   (a checkpoint that has the flag keeps training it at its own w_brake when this is 0)
     brake_only: bool = False  # stages 2-3, with brake_weight: fit the brake flag alone, every other weight kept frozen
@@ -110,7 +111,8 @@ class TrainConfig:
             if getattr(self, name) not in choices:
                 raise ValueError(f"{name}: expected {' or '.join(choices)}, got {getattr(self, name)!r}")
         if self.speed_input == "off" and self.waypoint_prior == "speed":
-            raise ValueError("waypoint_prior: speed needs speed_input on (the prior is driving on at the current speed)")
+            raise ValueError("waypoint_prior: speed needs speed_input on (the prior is driving on at the current speed; "
+                             "with the speed input off, give waypoint_prior none)")
         if self.brake_only and (self.brake_weight <= 0 or self.stage == "encoder"):
             raise ValueError("brake_only: needs brake_weight > 0 (the flag it fits) and stage 2 or 3")
         if self.history > 40:

@@ -235,7 +235,7 @@ def test_pipeline_keeps_the_speed_prior_and_the_speed_cap_in_the_checkpoint(data
 def test_pipeline_without_the_speed_input_gets_a_new_head_that_never_reads_it(data, encoder_run, tmp_path):
     prior = train(TrainConfig(stage="pipeline", steps=2, save_every=100, waypoint_prior="speed", **SMALL), data,
                   tmp_path / "prior", init=str(encoder_run[1]), progress=False)
-    cfg = TrainConfig(stage="pipeline", steps=2, save_every=100, speed_input="off", **SMALL)
+    cfg = TrainConfig(stage="pipeline", steps=2, save_every=100, speed_input="off", waypoint_prior="none", **SMALL)
     ckpt = train(cfg, data, tmp_path / "blind", init=str(prior), progress=False)
     model, _meta = load_checkpoint(ckpt)
     assert not model.cfg.heads.speed_input and not model.cfg.heads.speed_prior
