@@ -75,6 +75,14 @@ def _render_chunk(items) -> int:
     return points
 
 
+def _sensors_fps(states) -> float:
+    """Frames/s of the RGB + LiDAR a ``sensors`` agent reads (no labels), on the rig ``_init`` set."""
+    t0 = time.perf_counter()
+    for st, sig in states:
+        _SENSORS.render(st, sig, labels=False)
+    return len(states) / (time.perf_counter() - t0)
+
+
 def raw_cast(sensors, st) -> None:
     """The same rays through Embree with nothing else: static scene, then every ray through the actors."""
     from sumo_scenarios.sensors.raycast import DynamicScene
@@ -102,17 +110,11 @@ def main() -> None:
     _render_chunk(states)
     fps_default = len(states) / (time.perf_counter() - t0)
     print(f"default rig, 1 process:        {fps_default:6.1f} frames/s")
-    t0 = time.perf_counter()
-    for st, sig in states:
-        _SENSORS.render(st, sig, labels=False)
-    fps_sensors = len(states) / (time.perf_counter() - t0)
+    fps_sensors = _sensors_fps(states)
     print(f"default rig, RGB + LiDAR only (what a sensors agent reads): {fps_sensors:6.1f} frames/s "
           f"(sensors_frame={fps_default / fps_sensors:.2f} x the full frame's time)")
     _init(files, "tiny", 0)
-    t0 = time.perf_counter()
-    for st, sig in states:
-        _SENSORS.render(st, sig, labels=False)
-    fps_tiny = len(states) / (time.perf_counter() - t0)
+    fps_tiny = _sensors_fps(states)
     print(f"tiny rig (cameras at the tiny model's 128 x 96), RGB + LiDAR only: {fps_tiny:6.1f} frames/s "
           f"(tiny_sensors_frame={fps_default / fps_tiny:.2f} x the default rig's full frame)")
 

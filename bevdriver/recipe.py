@@ -99,50 +99,50 @@ _PAPER = dict(lateral_loss="l1", longitudinal_loss="l1", waypoint_prior="none", 
               max_speed_mps=0.0)
 _NOSPEED = {**_OURS, "waypoint_prior": "none", "speed_input": "off"}
 
+
+def _tiny_stages(steps: int = 2500, encoder_steps: int = 2500, **head) -> dict:
+    """tiny's three training stages (``encoder_steps`` of stage 1, ``steps`` of stage 2, 1,000 of fine-tuning
+    with both errors squared), with ``head``'s stage-2 settings (default ours) in both of the last two."""
+    head = head or _OURS
+    return dict(encoder=dataclasses.replace(_ENCODER, steps=encoder_steps), pipeline=_pipeline(steps=steps, **head),
+                tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **head))
+
+
+def _round(head: dict, **repeats) -> Round:
+    """One distillation round on seed 1's routes: 1,500 stage-2 steps with ``head``'s settings, the plan as the
+    target (a student's own path is none), both errors squared, ``repeats``' window kinds drawn more."""
+    return Round(seed=1, train=_pipeline(steps=1500, warmup_steps=50, longitudinal_loss="l2", **repeats,
+                                         **{**head, "waypoint_target": "plan"}))
+
+
 PRESETS: dict[str, Recipe] = {r.name: r for r in (
     Recipe("paper", "the paper's plain settings: the four pre-training losses, L1 on the driven waypoints, no "
            "speed prior, no speed cap, no fine-tuning, the expert's usual small disturbances",
            encoder=dataclasses.replace(_ENCODER, road_weight=0.0, lane_weight=0.0),
            pipeline=_pipeline(steps=2500, **_PAPER), collect=CollectConfig()),
     Recipe("tiny", "the committed checkpoint's: the road and lane targets, the recovery collection, centreline "
-           "targets with the speed prior and a 4 m/s cap, then both coordinates' errors squared",
-           encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
-           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS)),
+           "targets with the speed prior and a 4 m/s cap, then both coordinates' errors squared", **_tiny_stages()),
     Recipe("lmdrive-tiny", "the LMDrive-style comparison: tiny's data, encoder, stages and budget, with the LLM frozen "
            "and no LoRA (only the Q-Former's query side, the projection and the heads learn)",
-           encoder=_ENCODER, pipeline=_pipeline(steps=2500, llm_train="frozen", **_OURS),
-           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", llm_train="frozen", **_OURS)),
+           **_tiny_stages(llm_train="frozen", **_OURS)),
     Recipe("tiny-e2e", "the end-to-end ablation: tiny, then 500 steps of stage 3 (the encoder unfrozen and trained by "
-           "the driving loss from the images) at tiny's fine-tuning settings",
-           encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
-           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS),
+           "the driving loss from the images) at tiny's fine-tuning settings", **_tiny_stages(),
            end_to_end=dataclasses.replace(_pipeline(steps=500, warmup_steps=50, longitudinal_loss="l2", **_OURS),
                                           stage="end_to_end")),
     Recipe("tiny-town05", "the Town05-holdout ablation: tiny with Town05's routes in the collection too",
-           encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
-           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS),
-           towns=TINY_TOWNS + ("Town05",), holdout_town05=False),
+           **_tiny_stages(), towns=TINY_TOWNS + ("Town05",), holdout_town05=False),
     Recipe("tiny-nospeed", "the speed-input ablation: tiny with a waypoint head that never reads the ego speed (and so "
-           "no speed prior): how fast to go must come from what the frames show",
-           encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_NOSPEED),
-           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_NOSPEED)),
+           "no speed prior): how fast to go must come from what the frames show", **_tiny_stages(**_NOSPEED)),
     Recipe("tiny-nospeed-dagger", "tiny-nospeed, then one distillation round driven by its checkpoint: the expert's "
            "plan as the target, braking windows and starts drawn twice",
-           encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_NOSPEED),
-           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_NOSPEED),
-           rounds=(Round(seed=1, train=_pipeline(steps=1500, warmup_steps=50, longitudinal_loss="l2", brake_repeat=2,
-                                                 go_repeat=2, **{**_NOSPEED, "waypoint_target": "plan"})),)),
+           **_tiny_stages(**_NOSPEED), rounds=(_round(_NOSPEED, brake_repeat=2, go_repeat=2),)),
     Recipe("tiny-wide", "tiny on three times the routes (3 per town and tier) rendered on the tiny rig (the cameras "
            "at the model's own 128 x 96), with 3,000 steps of stage 1 and of stage 2",
-           encoder=dataclasses.replace(_ENCODER, steps=3000), pipeline=_pipeline(steps=3000, **_OURS),
-           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS),
+           **_tiny_stages(steps=3000, encoder_steps=3000),
            count=3, collect=dataclasses.replace(RECOVERY, rig="tiny")),
     Recipe("tiny-dagger", "tiny, then one distillation round driven by its checkpoint: the expert's plan as the "
            "target (it stops where the expert stops), braking windows drawn twice and starts 4 times",
-           encoder=_ENCODER, pipeline=_pipeline(steps=2500, **_OURS),
-           tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **_OURS),
-           rounds=(Round(seed=1, train=_pipeline(steps=1500, warmup_steps=50, longitudinal_loss="l2", brake_repeat=2,
-                                                 go_repeat=4, **{**_OURS, "waypoint_target": "plan"})),)),
+           **_tiny_stages(), rounds=(_round(_OURS, brake_repeat=2, go_repeat=4),)),
 )}
 
 
