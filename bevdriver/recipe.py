@@ -108,11 +108,12 @@ def _tiny_stages(steps: int = 2500, encoder_steps: int = 2500, **head) -> dict:
                 tune=_pipeline(steps=1000, warmup_steps=50, longitudinal_loss="l2", **head))
 
 
-def _round(head: dict, **repeats) -> Round:
+def _round(head: dict, target: str = "plan", **repeats) -> Round:
     """One distillation round on seed 1's routes: 1,500 stage-2 steps with ``head``'s settings, the plan as the
-    target (a student's own path is none), both errors squared, ``repeats``' window kinds drawn more."""
+    target (a student's own path is none; ``mixed``: on the student's episodes only), both errors squared,
+    ``repeats``' window kinds drawn more."""
     return Round(seed=1, train=_pipeline(steps=1500, warmup_steps=50, longitudinal_loss="l2", **repeats,
-                                         **{**head, "waypoint_target": "plan"}))
+                                         **{**head, "waypoint_target": target}))
 
 
 PRESETS: dict[str, Recipe] = {r.name: r for r in (
@@ -143,6 +144,13 @@ PRESETS: dict[str, Recipe] = {r.name: r for r in (
     Recipe("tiny-dagger", "tiny, then one distillation round driven by its checkpoint: the expert's plan as the "
            "target (it stops where the expert stops), braking windows drawn twice and starts 4 times",
            **_tiny_stages(), rounds=(_round(_OURS, brake_repeat=2, go_repeat=4),)),
+    Recipe("tiny-dagger-mixed", "tiny-dagger with the targets per episode: the centreline target on the expert's own "
+           "collection (where it stood it drives off later), the plan only on the episodes the student drove",
+           **_tiny_stages(), rounds=(_round(_OURS, "mixed", brake_repeat=2, go_repeat=4),)),
+    Recipe("tiny-wide-dagger", "tiny-wide, then tiny-dagger-mixed's round driven by its checkpoint (on 3 routes per "
+           "town and tier, rendered on the tiny rig)",
+           **_tiny_stages(steps=3000, encoder_steps=3000), count=3, collect=dataclasses.replace(RECOVERY, rig="tiny"),
+           rounds=(_round(_OURS, "mixed", brake_repeat=2, go_repeat=4),)),
 )}
 
 

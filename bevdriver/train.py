@@ -36,6 +36,7 @@ from sumo_scenarios.configs import add_flags, flag_values, from_known
 
 STAGES = ("encoder", "pipeline", "end_to_end")
 BRAKE_MOVING_MPS = 0.5  # the brake flag learns (and acts) at or above this speed: the decision to stop, not the wait
+TRAIN_TARGETS = D.WAYPOINT_TARGETS + ("mixed",)  # mixed: route on the expert's own episodes, plan on a student's
 GO_TARGET_MPS = 1.0  # a standing frame whose expert asks for this much is a start (a "go" window)
 
 
@@ -60,6 +61,7 @@ class TrainConfig:
     waypoint_target: str = "route"  # stages 2-3: driven (the expert's future positions, LMDrive's) | route: moved
     #   onto the route's centreline (recorder format 3), pointing back to the lane's centre from wherever the car is
     #   | plan: the expert's own plan at each frame (format 4), which stops where the expert stops
+    #   | mixed: route on the expert's own collections, plan on the episodes a distillation student drove
     waypoint_prior: str = "speed"  # stages 2-3: none (the paper's) | speed: the GRU head learns the change from driving on at the current speed
     speed_input: str = "on"  # stages 2-3: on: the waypoint head reads the ego speed (the paper's) | off: never (a new
     #   head where --init's read it; how fast to go must come from what the model sees)
@@ -104,7 +106,7 @@ class TrainConfig:
             if not math.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0, got {getattr(self, name)}")
         for name, choices in (("lateral_loss", ("l1", "l2")), ("longitudinal_loss", ("l1", "l2")),
-                              ("waypoint_prior", ("none", "speed")), ("waypoint_target", D.WAYPOINT_TARGETS),
+                              ("waypoint_prior", ("none", "speed")), ("waypoint_target", TRAIN_TARGETS),
                               ("speed_input", ("on", "off")),
                               ("llm_train", ("lora", "full", "frozen")),
                               ("qformer", ("query", "all"))):
@@ -138,13 +140,18 @@ class WindowDataset(Dataset):
 
         self.BD, self.D = BD, D
         self.history, self.lidar_points, self.features = history, lidar_points, features
-        self.waypoint_target = D.checked_target(waypoint_target)
+        if waypoint_target not in TRAIN_TARGETS:
+            raise ValueError(f"waypoint_target: expected one of {TRAIN_TARGETS}, got {waypoint_target!r}")
+        self.waypoint_target = waypoint_target
         self.items: list[tuple[Path, dict, int]] = []
         episodes = BD.episodes_in(root)
-        driven_by_student = [ep.name for ep in episodes if _student_frames(ep)]
-        if driven_by_student and self.waypoint_target != "plan":
-            raise ValueError(f"waypoint_target {waypoint_target!r}: {driven_by_student[0]} was driven by a student "
-                             "(langauto collect --student), whose own path is no target: train on --waypoint-target plan")
+        driven_by_student = {ep for ep in episodes if _student_frames(ep)}
+        if driven_by_student and waypoint_target not in ("plan", "mixed"):
+            raise ValueError(f"waypoint_target {waypoint_target!r}: {min(driven_by_student).name} was driven by a "
+                             "student (langauto collect --student), whose own path is no target: train on "
+                             "--waypoint-target plan or mixed")
+        self.target_of = {ep: ("plan" if ep in driven_by_student else "route") if waypoint_target == "mixed"
+                          else waypoint_target for ep in episodes}  # episode folder -> its frames' target
         for ep_dir in episodes:
             for clip in D.read_clips(ep_dir):
                 last = clip.get("shown_end", clip["end"])
@@ -164,7 +171,7 @@ class WindowDataset(Dataset):
         out = []
         for ep_dir, clip, end in self.items:
             meas = self.D.read_measurements(self.D.frame_dir(ep_dir, end))
-            last = self.D.frame_waypoints(meas, self.waypoint_target)[0][-1]  # (2,) 2.5 s ahead
+            last = self.D.frame_waypoints(meas, self.target_of[ep_dir])[0][-1]  # (2,) 2.5 s ahead
             moving = float(meas["speed"]) >= BRAKE_MOVING_MPS
             if end == clip["end"] and clip.get("completed", True):
                 out.append("end")
@@ -196,7 +203,7 @@ class WindowDataset(Dataset):
         for j, step in enumerate(steps):
             folder = D.frame_dir(ep_dir, step)
             with D.reading(folder):
-                self._frame(folder, j, out, speed, waypoints, wp_valid, brake)
+                self._frame(folder, self.target_of[ep_dir], j, out, speed, waypoints, wp_valid, brake)
         completed = torch.zeros(t, dtype=torch.long)  # (T,)
         if end == clip["end"] and clip.get("completed", True):
             completed[n - 1] = 1
@@ -204,7 +211,7 @@ class WindowDataset(Dataset):
         return {**out, "speed": speed, "waypoints": waypoints, "waypoint_valid": wp_valid, "completed": completed,
                 "brake": brake, "valid": valid, "instruction": clip["text"]}
 
-    def _frame(self, folder: Path, j: int, out: dict, speed, waypoints, wp_valid, brake) -> None:
+    def _frame(self, folder: Path, target: str, j: int, out: dict, speed, waypoints, wp_valid, brake) -> None:
         """Row j of a window's tensors (speed (T,), waypoints (T, 5, 2), wp_valid (T, 5), brake (T,), and the
         sensor inputs in ``out`` without cached features) from one frame folder."""
         D = self.D
@@ -214,7 +221,7 @@ class WindowDataset(Dataset):
                 out.setdefault(k, torch.zeros((self.history, *v.shape), dtype=v.dtype))[j] = v
         meas = D.read_measurements(folder)
         speed[j] = meas["speed"]
-        wp, ok = D.frame_waypoints(meas, self.waypoint_target)  # (5, 2), (5,)
+        wp, ok = D.frame_waypoints(meas, target)  # (5, 2), (5,)
         waypoints[j], wp_valid[j] = torch.from_numpy(wp), torch.from_numpy(ok)
         brake[j] = int(meas["should_brake"])
 

@@ -34,6 +34,10 @@ def test_every_preset_says_every_stage_and_round_trips():
     assert shared_stages(PRESETS["tiny-nospeed-dagger"], nospeed) == nospeed.stages()  # only its round runs
     wide = PRESETS["tiny-wide"]  # more routes, on the rig of the model's own camera size
     assert wide.count == 3 and wide.collect.rig == "tiny" and shared_stages(wide, tiny) == ["llm"]
+    mixed, wide_dagger = PRESETS["tiny-dagger-mixed"], PRESETS["tiny-wide-dagger"]  # the targets per episode
+    assert shared_stages(mixed, tiny) == tiny.stages() and shared_stages(wide_dagger, wide) == wide.stages()
+    assert mixed.rounds[0].train == dataclasses.replace(PRESETS["tiny-dagger"].rounds[0].train, waypoint_target="mixed")
+    assert wide_dagger.rounds == mixed.rounds
     assert shared_stages(town05, tiny) == ["llm"]  # another collection, so another encoder
     old = {k: v for k, v in tiny.to_dict().items() if k not in ("end_to_end", "holdout_town05")}
     assert recipe_from_dict(old) == tiny  # a record from before those fields is the same recipe

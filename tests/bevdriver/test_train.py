@@ -189,6 +189,7 @@ def student_data(tmp_path_factory):
 def test_a_round_trains_on_the_earlier_data_and_its_own_encoding_only_its_new_episodes(data, student_data,
                                                                                        encoder_run, tmp_path):
     from bevdriver.data import episodes_in
+    from langauto import dataset as D
 
     cfg = TrainConfig(stage="pipeline", steps=2, save_every=100, waypoint_target="plan", **SMALL)
     cache = tmp_path / "features"
@@ -209,6 +210,20 @@ def test_a_round_trains_on_the_earlier_data_and_its_own_encoding_only_its_new_ep
     for target in ("driven", "route"):
         with pytest.raises(ValueError, match="driven by a student"):
             WindowDataset(both, 8, 8, 1024, waypoint_target=target)
+    # mixed: the expert's own episodes keep the centreline target, the student's take the expert's plan
+    mixed = WindowDataset(both, 8, 8, 1024, waypoint_target="mixed")
+    assert mixed.items == windows.items
+    told_apart = set()
+    for i, (ep_dir, _clip, end) in enumerate(mixed.items):
+        field, other = ("plan_waypoints", "route_waypoints") if ep_dir.parent == student_data else \
+            ("route_waypoints", "plan_waypoints")
+        meas = D.read_measurements(D.frame_dir(ep_dir, end))
+        item = mixed[i]
+        last = item["waypoints"][int(item["valid"].sum()) - 1].tolist()
+        assert last == D.waypoint_targets(meas[field]).tolist()
+        if last != D.waypoint_targets(meas[other]).tolist():
+            told_apart.add(ep_dir.parent)
+    assert told_apart == {data, student_data}  # windows where the two targets differ, in both collections
     with pytest.raises(ValueError, match="named twice"):
         train(cfg, [data, data], tmp_path / "r2", init=str(first), progress=False)
     with pytest.raises(ValueError, match="stage 1"):
