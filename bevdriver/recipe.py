@@ -193,15 +193,32 @@ def shared_stages(recipe: Recipe, other: Recipe) -> list[str]:
     same = [("llm", recipe.llm_steps == other.llm_steps),
             ("train", (recipe.towns, recipe.holdout_town05, recipe.count, recipe.collect, recipe.workers)
              == (other.towns, other.holdout_town05, other.count, other.collect, other.workers)),
-            ("encoder", recipe.encoder == other.encoder),
-            ("pipeline", recipe.pipeline == other.pipeline)]
-    if recipe.tune is not None:
-        same.append(("tune", recipe.tune == other.tune))
-    elif other.tune is not None:
-        same.append(("tune", False))
+            ("encoder", _reads(recipe.encoder, False) == _reads(other.encoder, False)),
+            ("pipeline", _reads(recipe.pipeline) == _reads(other.pipeline))]
+    if recipe.tune is not None or other.tune is not None:
+        same.append(("tune", recipe.tune is not None and _reads(recipe.tune) == _reads(other.tune)))
     for k, rnd in enumerate(recipe.rounds, 1):
-        same.append((f"round{k}", k <= len(other.rounds) and other.rounds[k - 1] == rnd))
+        same.append((f"round{k}", k <= len(other.rounds) and _round_reads(other.rounds[k - 1]) == _round_reads(rnd)))
+    if len(other.rounds) > len(recipe.rounds):
+        same.append((f"round{len(recipe.rounds) + 1}", False))
+    if recipe.end_to_end is not None or other.end_to_end is not None:
+        same.append(("e2e", recipe.end_to_end is not None and _reads(recipe.end_to_end) == _reads(other.end_to_end)))
     return [name for name, _ok in itertools.takewhile(lambda kv: kv[1], same)]
+
+
+def _reads(cfg: TrainConfig | None, from_init: bool = True) -> dict | None:
+    """What a stage's training reads (``TrainConfig.read_settings``): stages 2-3 of a recipe start from the
+    stage before. A setting the stage never reads (a default changed since) keeps a finished stage the same."""
+    return None if cfg is None else cfg.read_settings(from_init)
+
+
+def _round_reads(rnd: Round) -> dict:
+    return {**dataclasses.asdict(rnd), "train": _reads(rnd.train)}
+
+
+def same_recipe(recipe: Recipe, other: Recipe) -> bool:
+    """The same name and every stage run alike (``shared_stages``): a folder of one resumes as the other."""
+    return recipe.name == other.name and shared_stages(recipe, other) == recipe.stages() == other.stages()
 
 
 def reuse_stages(recipe: Recipe, out: Path, source: Path) -> list[str]:
@@ -240,7 +257,8 @@ def run_recipe(recipe: Recipe, out: Path, progress: bool = True, reuse: Path | N
         raise ValueError(f"{out}: exists and is not a folder (--out is the recipe's folder)")
     out.mkdir(parents=True, exist_ok=True)
     record = _record(out)
-    if record and _recipe_of(record) != recipe:  # (a record written before a field existed has its default)
+    known = _recipe_of(record) if record else None  # (a record written before a field existed has its default)
+    if record and (known is None or not same_recipe(known, recipe)):
         raise ValueError(f"{out} holds a run of another recipe ({record.get('name')!r} with other settings): "
                          "use a new --out folder")
     record = record or {"name": recipe.name, "recipe": recipe.to_dict(), "commit": code_commit(), "stages": {}}

@@ -40,6 +40,13 @@ TRAIN_TARGETS = D.WAYPOINT_TARGETS + ("mixed",)  # mixed: route on the expert's 
 GO_TARGET_MPS = 1.0  # a standing frame whose expert asks for this much is a start (a "go" window)
 
 
+_STAGE1_ONLY = ("lane_weight", "encoder_lr", "backbone_lr", "encoder_weight_decay")  # read by the encoder stage only
+_STAGE23_ONLY = ("history", "clip_stride", "qformer", "lateral_loss", "longitudinal_loss", "llm_train", "waypoint_target",
+                 "waypoint_prior", "speed_input", "max_speed_mps", "brake_weight", "brake_only", "weight_decay",
+                 "turn_repeat", "end_repeat", "brake_repeat", "go_repeat", "still_keep")  # by stages 2-3 only
+_PRESET_ONLY = ("preset", "llm_path", "road_weight")  # read only by a run that does not start from --init
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     stage: str = "pipeline"  # encoder | pipeline | end_to_end
@@ -88,6 +95,13 @@ class TrainConfig:
     seed: int = 0
     threads: int = 2  # torch threads for training (no other process competes with it)
     workers: int = 1  # DataLoader processes
+
+    def read_settings(self, from_init: bool) -> dict:
+        """The settings this config's stage reads (``from_init``: it starts from a checkpoint, so the preset, the
+        LLM and the road weight are that checkpoint's); two configs that agree on them train alike."""
+        ignored = set(_STAGE23_ONLY if self.stage == "encoder" else _STAGE1_ONLY) | (
+            set(_PRESET_ONLY) if from_init else set())
+        return {k: v for k, v in dataclasses.asdict(self).items() if k not in ignored}
 
     def __post_init__(self):
         if self.stage not in STAGES:
@@ -578,7 +592,8 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     if cfg.stage != "encoder":  # the closed loop keeps the window it was trained on (LLM positions seen)
         model.cfg = dataclasses.replace(model.cfg, history=cfg.history)
     pid = PIDConfig.from_dict(init_meta.get("pid", {}))
-    pid = dataclasses.replace(pid, max_speed_mps=cfg.max_speed_mps or pid.max_speed_mps,  # --init's settings kept
+    cap_mps = pid.max_speed_mps if cfg.stage == "encoder" else cfg.max_speed_mps or pid.max_speed_mps
+    pid = dataclasses.replace(pid, max_speed_mps=cap_mps,  # --init's settings kept; stage 1 writes no cap
                               brake_flag_min_speed_mps=BRAKE_MOVING_MPS)
     extra = {"trained": {"stage": cfg.stage, "steps": cfg.steps, "data": stamp["data"]}, "rig": rig}
     if model.safety_head is not None and cfg.stage == "pipeline" and "safety" in init_meta:

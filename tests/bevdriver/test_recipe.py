@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from bevdriver.recipe import PRESETS, Recipe, Round, recipe_from_dict, run_recipe
+from bevdriver.recipe import PRESETS, Recipe, Round, recipe_from_dict, run_recipe, same_recipe
 from bevdriver.train import TrainConfig
 from langauto.collect import CollectConfig
 
@@ -38,6 +38,14 @@ def test_every_preset_says_every_stage_and_round_trips():
     assert shared_stages(mixed, tiny) == tiny.stages() and shared_stages(wide_dagger, wide) == wide.stages()
     assert mixed.rounds[0].train == dataclasses.replace(PRESETS["tiny-dagger"].rounds[0].train, waypoint_target="mixed")
     assert wide_dagger.rounds == mixed.rounds
+    # a setting that a stage never reads (a default changed since a folder was written) keeps its stages alike
+    drift = dataclasses.replace(wide, encoder=dataclasses.replace(wide.encoder, lateral_loss="l1", max_speed_mps=0.0,
+                                                                  waypoint_target="driven"),
+                                pipeline=dataclasses.replace(wide.pipeline, road_weight=0.0, lane_weight=0.0))
+    assert same_recipe(drift, wide) and shared_stages(wide_dagger, drift) == wide.stages()
+    assert not same_recipe(dataclasses.replace(wide, pipeline=dataclasses.replace(wide.pipeline, lateral_loss="l1")), wide)
+    assert not same_recipe(dataclasses.replace(wide, encoder=dataclasses.replace(wide.encoder, lane_weight=0.0)), wide)
+    assert not same_recipe(wide_dagger, wide) and not same_recipe(e2e, tiny) and same_recipe(tiny, tiny)
     assert shared_stages(town05, tiny) == ["llm"]  # another collection, so another encoder
     old = {k: v for k, v in tiny.to_dict().items() if k not in ("end_to_end", "holdout_town05")}
     assert recipe_from_dict(old) == tiny  # a record from before those fields is the same recipe

@@ -244,7 +244,10 @@ def test_pipeline_keeps_the_speed_prior_and_the_speed_cap_in_the_checkpoint(data
     model, meta = load_checkpoint(ckpt)
     assert model.cfg.heads.speed_prior and model.waypoint_head.speed_prior
     assert meta["pid"]["max_speed_mps"] == 4.0  # the agent's controller reads it from there
-    assert not load_checkpoint(encoder_run[1])[0].waypoint_head.speed_prior  # stage 1's checkpoint: without
+    encoder, encoder_meta = load_checkpoint(encoder_run[1])
+    assert not encoder.waypoint_head.speed_prior  # stage 1's checkpoint: without
+    assert TrainConfig(stage="encoder").max_speed_mps == 4.0 and encoder_meta["pid"]["max_speed_mps"] == 0.0
+    # stage 1 writes no cap (a stage-2 run with none keeps --init's: the paper's none, not stage 1's default)
 
 
 def test_pipeline_without_the_speed_input_gets_a_new_head_that_never_reads_it(data, encoder_run, tmp_path):
