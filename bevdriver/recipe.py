@@ -14,7 +14,8 @@ A :class:`Recipe` says every stage's settings:
    that checkpoint on every collection so far (``DIR/train`` and each earlier round's), the earlier
    frames' tokens read from the cache -> ``DIR/roundK``.
 
-``DIR/recipe.json`` holds the recipe, the code's commit and each finished stage's wall time; a stage
+``DIR/recipe.json`` holds the recipe, the code's commit and each finished stage's wall time (a training
+stage's over every run a kill resumed; a collection's, its last run's); a stage
 whose checkpoint is there is skipped, a half-done one resumes (training from its ``state.pt``, a
 collection from its finished episodes). The result stays in ``DIR``: publishing it as the committed
 checkpoint is its own command (``bevdriver publish DIR``).
@@ -243,6 +244,13 @@ def reuse_stages(recipe: Recipe, out: Path, source: Path) -> list[str]:
     return linked
 
 
+def _training_wall_s(folder: Path) -> float:
+    """A training stage's seconds over every run a kill resumed (its log's last ``wall_s``; 0 without)."""
+    log = folder / "train_log.jsonl"
+    lines = log.read_text().splitlines() if log.is_file() else []
+    return float(json.loads(lines[-1]).get("wall_s", 0.0)) if lines else 0.0
+
+
 def run_recipe(recipe: Recipe, out: Path, progress: bool = True, reuse: Path | None = None) -> Path:
     """Run (or resume) every stage of ``recipe`` in ``out``; returns the last stage's checkpoint folder.
     ``reuse``: another recipe's folder whose finished stages this one shares (``reuse_stages``) are linked
@@ -277,7 +285,7 @@ def run_recipe(recipe: Recipe, out: Path, progress: bool = True, reuse: Path | N
             return
         t0 = time.perf_counter()
         fn()
-        done(name, time.perf_counter() - t0)
+        done(name, max(time.perf_counter() - t0, _training_wall_s(out / name)))
 
     stage("llm", lambda: make_tiny_llm_folder(out / "llm", steps=recipe.llm_steps))
     stage("train", lambda: collect(training_routes(recipe.towns, recipe.count, 0, "train", recipe.holdout_town05),

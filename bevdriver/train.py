@@ -12,7 +12,7 @@
 
 A run folder holds ``state.pt`` (everything to resume: weights, optimiser, schedule, step; written
 atomically every ``save_every`` steps, so a killed run continues where it was), ``train_log.jsonl``
-(one line per logged step), ``loss.png`` and, at the end, ``checkpoint/`` (bevdriver.checkpoint).
+(one line per logged step; ``wall_s``: the seconds spent to reach it, over every run a kill resumed), ``loss.png`` and, at the end, ``checkpoint/`` (bevdriver.checkpoint).
 Seeded and deterministic on CPU: the same data, config and seed give the same weights.
 """
 
@@ -508,6 +508,7 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     if run_file.exists() and D.read_json(run_file) != stamp:
         raise ValueError(f"{out} holds a run of another configuration: use a new --out folder")
     run_file.write_text(json.dumps(stamp, indent=1))
+    t_run = time.perf_counter()
     torch.manual_seed(cfg.seed)
     model, heads, opt, peaks, init_meta = build(cfg, init)
     rigs = {r: D.dataset_rig(r) for r in roots}  # the checkpoint names the rig its data was rendered with
@@ -533,6 +534,7 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
         lines = [x for x in (log_file.read_text().splitlines() if log_file.exists() else []) if x.strip()]
         kept = [x for k, x in enumerate(lines, 1) if _log_step(x, k, k == len(lines)) <= start]
     log_file.write_text("".join(x + "\n" for x in kept))
+    wall_before_s = float(json.loads(kept[-1]).get("wall_s", 0.0)) if kept else 0.0  # the killed runs' time
     if cfg.stage == "encoder":
         if len(roots) > 1:
             raise ValueError("stage 1 (the encoder) trains on one dataset folder")
@@ -575,7 +577,8 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
                                       **{k: round(v, 5) for k, v in parts.items()},
                                       "lr": opt.param_groups[-1]["lr"],
                                       "samples_per_s": round(n * cfg.batch_size / (now - t_last), 2),
-                                      "loader_wait_s": round(t_wait, 3)}) + "\n")
+                                      "loader_wait_s": round(t_wait, 3),
+                                      "wall_s": round(wall_before_s + now - t_run, 1)}) + "\n")
                 log.flush()
                 t_last, t_wait = now, 0.0
             if step % cfg.save_every == 0 or step == cfg.steps or step == stop_after:

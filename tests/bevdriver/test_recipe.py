@@ -74,6 +74,9 @@ def test_a_recipe_runs_from_nothing_through_a_distillation_round_and_resumes(tmp
     assert json.loads((last / "config.json").read_text())["rig"] == "tiny"  # the tiny rig's data, all through
     record = json.loads((tmp_path / "recipe.json").read_text())
     assert list(record["stages"]) == micro.stages() == ["llm", "train", "encoder", "pipeline", "round1"]
+    for name in ("encoder", "pipeline", "round1"):  # at least its training's time (a kill's resumed runs too)
+        wall_s = json.loads((tmp_path / name / "train_log.jsonl").read_text().splitlines()[-1])["wall_s"]
+        assert record["stages"][name]["seconds"] >= wall_s > 0
     index = json.loads((tmp_path / "round1" / "data" / "index.json").read_text())
     student = [json.loads((tmp_path / "round1" / "data" / e["route_id"] / "episode.json").read_text()) for e in index]
     assert student and all(e["distillation"]["student"] == "bevdriver" for e in student)

@@ -459,10 +459,13 @@ def test_training_killed_between_two_saves_resumes_to_the_weights_of_a_run_never
     proc.wait()
     done = log.read_text().count("\n")
     assert 3 <= done < 9 and not (killed / "checkpoint" / "weights.pt").exists()  # killed part-way
+    before_s = json.loads(log.read_text().splitlines()[1])["wall_s"]  # step 2's, the first save's
     for out in (killed, tmp_path / "whole"):
         assert subprocess.run(command(out), capture_output=True, timeout=900).returncode == 0
     a = torch.load(killed / "checkpoint" / "weights.pt", weights_only=True)
     b = torch.load(tmp_path / "whole" / "checkpoint" / "weights.pt", weights_only=True)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    steps = [json.loads(x)["step"] for x in log.read_text().splitlines()]
-    assert steps == list(range(1, 10))  # the steps after the last save were logged again once, not twice
+    rows = [json.loads(x) for x in log.read_text().splitlines()]
+    assert [r["step"] for r in rows] == list(range(1, 10))  # the steps after the last save logged again once
+    walls = [r["wall_s"] for r in rows]  # the seconds to reach each step, the killed run's included
+    assert walls == sorted(walls) and walls[1] == before_s and walls[-1] > before_s > 0
