@@ -370,6 +370,18 @@ def cache_features(model, root, cache: Path, lidar_points: int, progress: bool =
     return out
 
 
+def _same_run(old: dict, stamp: dict, from_init: bool) -> bool:
+    """Whether a run folder's run.json is this run's: the same data and --init, and a config that agrees on
+    every setting its stage reads (``read_settings``; one written before a default it never reads changed)."""
+    try:
+        old_cfg = TrainConfig.from_dict(old.get("config", {}))
+    except (ValueError, TypeError):
+        return False
+    new_cfg = TrainConfig.from_dict(stamp["config"])
+    return ({k: v for k, v in old.items() if k != "config"} == {k: v for k, v in stamp.items() if k != "config"}
+            and old_cfg.read_settings(from_init) == new_cfg.read_settings(from_init))
+
+
 def _log_step(line: str, k: int, last: bool) -> float:
     """The step of line ``k`` of train_log.jsonl (inf for a last line torn by a kill, so it is dropped)."""
     try:
@@ -505,7 +517,7 @@ def train(cfg: TrainConfig, data: Path, out: Path, init: str | None = None, prog
     resolved = [str(r.resolve()) for r in roots]
     stamp = {"config": dataclasses.asdict(cfg), "data": resolved[0] if len(roots) == 1 else resolved, "init": init or ""}
     run_file = out / "run.json"
-    if run_file.exists() and D.read_json(run_file) != stamp:
+    if run_file.exists() and not _same_run(D.read_json(run_file), stamp, bool(init)):
         raise ValueError(f"{out} holds a run of another configuration: use a new --out folder")
     run_file.write_text(json.dumps(stamp, indent=1))
     t_run = time.perf_counter()

@@ -157,6 +157,12 @@ def test_pipeline_resumes_after_a_kill_to_the_same_weights(data, encoder_run, tm
     assert steps == [1, 2, 3, 4, 5, 6]  # no step logged twice
     with pytest.raises(ValueError, match="another configuration"):
         train(dataclasses.replace(cfg, lr=1.0), data, tmp_path / "b", progress=False)
+    # a setting stage 2 never reads (stage 1's lane weight: a default changed since the kill) is the same run
+    assert train(cfg, data, tmp_path / "c", init=str(encoder_run[1]), progress=False, stop_after=3) is None
+    unread = dataclasses.replace(cfg, lane_weight=cfg.lane_weight + 1.0)
+    c = torch.load(train(unread, data, tmp_path / "c", init=str(encoder_run[1]), progress=False) / "weights.pt",
+                   weights_only=True)
+    assert all(torch.equal(a[k], c[k]) for k in a)
 
 
 def test_a_later_run_reads_an_earlier_runs_feature_cache(data, encoder_run, tmp_path):
