@@ -14,8 +14,8 @@ A :class:`Recipe` says every stage's settings:
    that checkpoint on every collection so far (``DIR/train`` and each earlier round's), the earlier
    frames' tokens read from the cache -> ``DIR/roundK``.
 
-``DIR/recipe.json`` holds the recipe, the code's commit and each finished stage's wall time (a training
-stage's over every run a kill resumed; a collection's, its last run's); a stage
+``DIR/recipe.json`` holds the recipe, the code's commit and each finished stage's wall time (over every run
+a kill resumed: ``DIR/.STAGE.seconds`` keeps the count while a stage runs); a stage
 whose checkpoint is there is skipped, a half-done one resumes (training from its ``state.pt``, a
 collection from its finished episodes). The result stays in ``DIR``: publishing it as the committed
 checkpoint is its own command (``bevdriver publish DIR``).
@@ -26,6 +26,8 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import os
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -244,6 +246,39 @@ def reuse_stages(recipe: Recipe, out: Path, source: Path) -> list[str]:
     return linked
 
 
+def timed_stage(clock: Path, fn, every_s: float = 30.0) -> float:
+    """Run ``fn()``; returns its seconds over every run a kill or crash cut short: ``clock`` holds those
+    seconds while the stage runs (rewritten every ``every_s``, and when it raises), is read back when the
+    stage starts again and removed when it finishes."""
+    clock = Path(clock)
+    before = float(clock.read_text()) if clock.is_file() else 0.0
+    t0 = time.perf_counter()
+
+    def write() -> float:
+        spent = before + time.perf_counter() - t0
+        tmp = clock.with_name(clock.name + ".tmp")
+        tmp.write_text(f"{spent:.1f}")
+        os.replace(tmp, clock)
+        return spent
+
+    stop = threading.Event()
+
+    def heartbeat() -> None:
+        while not stop.wait(every_s):  # (a kill leaves the last of these)
+            write()
+
+    beat = threading.Thread(target=heartbeat, daemon=True)
+    beat.start()
+    try:
+        fn()
+    finally:
+        stop.set()
+        beat.join()
+        spent = write()
+    clock.unlink()
+    return spent
+
+
 def _training_wall_s(folder: Path) -> float:
     """A training stage's seconds over every run a kill resumed (its log's last ``wall_s``; 0 without)."""
     log = folder / "train_log.jsonl"
@@ -283,9 +318,8 @@ def run_recipe(recipe: Recipe, out: Path, progress: bool = True, reuse: Path | N
     def stage(name: str, fn) -> None:
         if name in record["stages"]:
             return
-        t0 = time.perf_counter()
-        fn()
-        done(name, max(time.perf_counter() - t0, _training_wall_s(out / name)))
+        seconds = timed_stage(out / f".{name}.seconds", fn)
+        done(name, max(seconds, _training_wall_s(out / name)))
 
     stage("llm", lambda: make_tiny_llm_folder(out / "llm", steps=recipe.llm_steps))
     stage("train", lambda: collect(training_routes(recipe.towns, recipe.count, 0, "train", recipe.holdout_town05),

@@ -1,12 +1,12 @@
 """The recipes as code: presets that say every stage, a run from nothing with a distillation round,
-resumed stage by stage, and a folder that refuses another recipe."""
+resumed stage by stage (its seconds counted over every run), and a folder that refuses another recipe."""
 
 import dataclasses
 import json
 
 import pytest
 
-from bevdriver.recipe import PRESETS, Recipe, Round, recipe_from_dict, run_recipe, same_recipe
+from bevdriver.recipe import PRESETS, Recipe, Round, recipe_from_dict, run_recipe, same_recipe, timed_stage
 from bevdriver.train import TrainConfig
 from langauto.collect import CollectConfig
 
@@ -115,3 +115,31 @@ def test_a_recipe_runs_from_nothing_through_a_distillation_round_and_resumes(tmp
     assert not torch.equal(model.proj.weight, base.proj.weight)  # what the frozen layout trains did move
     assert any(not torch.equal(a, b) for a, b in zip(model.encoder.state_dict().values(),
                                                     base.encoder.state_dict().values()))  # stage 3 moved the encoder
+
+
+def test_a_stage_cut_short_counts_its_seconds_over_every_run(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    clock = tmp_path / ".train.seconds"
+    # killed (SIGKILL: no finally runs) while its clock beats every 50 ms
+    child = subprocess.Popen([sys.executable, "-c", "import time; from bevdriver.recipe import timed_stage; "
+                              f"timed_stage({str(clock)!r}, lambda: time.sleep(60), every_s=0.05)"])
+    deadline = time.monotonic() + 60
+    while not (clock.is_file() and float(clock.read_text()) >= 0.3) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    child.kill()
+    child.wait()
+    killed_s = float(clock.read_text())
+    assert killed_s >= 0.3
+
+    def crash():
+        time.sleep(0.2)
+        raise RuntimeError("a crash")
+
+    with pytest.raises(RuntimeError, match="a crash"):
+        timed_stage(clock, crash, every_s=30.0)
+    assert float(clock.read_text()) >= killed_s + 0.2  # written when it raised, too
+    seconds = timed_stage(clock, lambda: time.sleep(0.1))
+    assert seconds >= killed_s + 0.3 and not clock.exists()
