@@ -52,6 +52,16 @@ def test_a_sweep_file_expands_its_cells_and_says_each_mistake_in_one_line():
         assert "\n" not in str(exc.value)
 
 
+def test_every_shipped_sweep_file_parses_and_names_checkpoints_that_are_committed():
+    files = sorted((ROOT / "sweeps").glob("*.toml"))
+    assert {f.name for f in files} >= {"smoke.toml", "paper.toml", "paper-tiny.toml"}
+    for f in files:
+        s = parse_sweep(f.read_text(), f.name)
+        assert s.name == f.stem and s.cells
+        for c in s.cells:
+            assert not c.checkpoint or (ROOT / c.checkpoint / "weights.pt").is_file(), (f.name, c.name)
+
+
 def test_a_cell_that_langauto_run_would_refuse_stops_the_sweep_before_anything_runs(tmp_path, capsys):
     for line, why in (("frequency = 9.0", "instruction-frequency"), ('agent = "no_such.module:Agent"', "no_such"),
                       ("route_seed = 7\nreps = 1\ntowns = ['Town99']", "Town99")):
