@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-import os
 import threading
 import time
 from dataclasses import dataclass
@@ -258,7 +257,7 @@ def timed_stage(clock: Path, fn, every_s: float = 30.0) -> float:
         spent = before + time.perf_counter() - t0
         tmp = clock.with_name(clock.name + ".tmp")
         tmp.write_text(f"{spent:.1f}")
-        os.replace(tmp, clock)
+        tmp.replace(clock)
         return spent
 
     stop = threading.Event()
