@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import shutil
 import threading
 import time
 from dataclasses import dataclass
@@ -245,6 +246,26 @@ def reuse_stages(recipe: Recipe, out: Path, source: Path) -> list[str]:
     return linked
 
 
+def link_cache(source: Path, cache: Path) -> int:
+    """Hard-link into ``cache`` the token files of another recipe folder's cache ``source`` that it lacks
+    (both ``<encoder hash>/<episode>.pt``: a file is only ever read for its own encoder and episode, so
+    the shared encoder's tokens are not computed again); a copy where a hard link cannot be made.
+    Returns how many were linked."""
+    n = 0
+    for f in sorted(Path(source).glob("*/*.pt")) if Path(source).is_dir() else []:
+        target = Path(cache) / f.parent.name / f.name
+        if target.exists():
+            continue
+        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            target.hardlink_to(f)
+        except OSError:
+            shutil.copyfile(f, target.with_suffix(".tmp"))
+            target.with_suffix(".tmp").replace(target)
+        n += 1
+    return n
+
+
 def timed_stage(clock: Path, fn, every_s: float = 30.0) -> float:
     """Run ``fn()``; returns its seconds over every run a kill or crash cut short: ``clock`` holds those
     seconds while the stage runs (rewritten every ``every_s``, and when it raises), is read back when the
@@ -288,7 +309,8 @@ def _training_wall_s(folder: Path) -> float:
 def run_recipe(recipe: Recipe, out: Path, progress: bool = True, reuse: Path | None = None) -> Path:
     """Run (or resume) every stage of ``recipe`` in ``out``; returns the last stage's checkpoint folder.
     ``reuse``: another recipe's folder whose finished stages this one shares (``reuse_stages``) are linked
-    instead of run again (the LMDrive-style recipe on tiny's data and encoder)."""
+    instead of run again (the LMDrive-style recipe on tiny's data and encoder); a linked encoder brings its
+    token cache along (``link_cache``)."""
     from bevdriver.llm import make_tiny_llm_folder
     from langauto.collect import collect
     from langauto.provenance import code_commit
@@ -305,10 +327,13 @@ def run_recipe(recipe: Recipe, out: Path, progress: bool = True, reuse: Path | N
                          "use a new --out folder")
     record = record or {"name": recipe.name, "recipe": recipe.to_dict(), "commit": code_commit(), "stages": {}}
     if reuse is not None:
-        for name in reuse_stages(recipe, out, reuse):
+        linked = reuse_stages(recipe, out, reuse)
+        for name in linked:
             record["stages"].setdefault(name, {"seconds": 0.0, "commit": code_commit(),
                                                "reused": str(Path(reuse).resolve())})
         _write_record(out, record)  # now: a rerun without --reuse must not train into the links
+        if "encoder" in linked and "pipeline" not in linked:
+            link_cache(Path(reuse) / "pipeline" / "features", out / "pipeline" / "features")
 
     def done(stage: str, seconds: float) -> None:
         record["stages"][stage] = {"seconds": round(seconds, 1), "commit": code_commit()}

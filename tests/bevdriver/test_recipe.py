@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from bevdriver.recipe import PRESETS, Recipe, Round, recipe_from_dict, run_recipe, same_recipe, timed_stage
+from bevdriver.recipe import PRESETS, Recipe, Round, link_cache, recipe_from_dict, run_recipe, same_recipe, timed_stage
 from bevdriver.train import TrainConfig
 from langauto.collect import CollectConfig
 
@@ -105,6 +105,10 @@ def test_a_recipe_runs_from_nothing_through_a_distillation_round_and_resumes(tmp
     for name in ("llm", "train", "encoder"):
         assert (tmp_path / "frozen" / name).is_symlink()
     assert json.loads((tmp_path / "frozen" / "recipe.json").read_text())["stages"]["encoder"]["reused"]
+    source_tokens = sorted((tmp_path / "pipeline" / "features").glob("*/*.pt"))
+    assert source_tokens  # the shared encoder's tokens were not computed again: the same files, hard-linked
+    for f in source_tokens:
+        assert (tmp_path / "frozen" / "pipeline" / "features" / f.parent.name / f.name).samefile(f)
     model, _meta = load_checkpoint(last)
     assert model.cfg.llm.lora is False and not any("lora_" in n for n, _p in model.llm.named_parameters())
     base, _ = load_checkpoint(tmp_path / "encoder" / "checkpoint")
@@ -115,6 +119,22 @@ def test_a_recipe_runs_from_nothing_through_a_distillation_round_and_resumes(tmp
     assert not torch.equal(model.proj.weight, base.proj.weight)  # what the frozen layout trains did move
     assert any(not torch.equal(a, b) for a, b in zip(model.encoder.state_dict().values(),
                                                     base.encoder.state_dict().values()))  # stage 3 moved the encoder
+
+
+def test_link_cache_links_only_the_token_files_a_cache_lacks(tmp_path):
+    src, dst = tmp_path / "a" / "features", tmp_path / "b" / "features"
+    for key, name in (("enc1", "ep1.pt"), ("enc1", "ep2.pt"), ("enc2", "ep1.pt")):
+        (src / key).mkdir(parents=True, exist_ok=True)
+        (src / key / name).write_bytes(f"{key}/{name}".encode())
+    (src / "enc1" / "ep3.tmp").write_bytes(b"half written")  # not a finished token file
+    (dst / "enc1").mkdir(parents=True)
+    (dst / "enc1" / "ep2.pt").write_bytes(b"its own")
+    assert link_cache(src, dst) == 2
+    assert (dst / "enc1" / "ep1.pt").samefile(src / "enc1" / "ep1.pt")
+    assert (dst / "enc2" / "ep1.pt").read_bytes() == b"enc2/ep1.pt"
+    assert (dst / "enc1" / "ep2.pt").read_bytes() == b"its own"  # what it had stays
+    assert not (dst / "enc1" / "ep3.tmp").exists()
+    assert link_cache(src, dst) == 0 and link_cache(tmp_path / "none", dst) == 0
 
 
 def test_a_stage_cut_short_counts_its_seconds_over_every_run(tmp_path):
