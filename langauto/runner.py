@@ -35,9 +35,10 @@ from sumo_scenarios.sim import World
 LMDRIVE_VEHICLES = {"Town01": 120, "Town02": 100, "Town03": 120, "Town04": 200, "Town05": 120, "Town06": 150,
                     "Town07": 110, "Town10": 120}
 TIMING_FIELDS = ("wall_s", "steps_per_s")
-# settings that do not change a score: a folder may be resumed with other values
+# settings that do not change a score: a folder may be resumed with other values (the sandbox too: a
+# machine that gained or lost bubblewrap resumes, and each row says what held its agent)
 UNSCORED = ("reps", "record_dir", "wall_timeout_s", "episode_logs", "agent_step_timeout_s",
-            "agent_first_step_timeout_s", "video_dir")
+            "agent_first_step_timeout_s", "video_dir", "sandbox")
 # fields added since runs were first recorded whose value in those runs was not today's default
 BEFORE_FIELDS = {"scenarios": False}  # no route had events then
 
