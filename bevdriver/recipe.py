@@ -250,7 +250,8 @@ def link_cache(source: Path, cache: Path) -> int:
     """Hard-link into ``cache`` the token files of another recipe folder's cache ``source`` that it lacks
     (both ``<encoder hash>/<episode>.pt``: a file is only ever read for its own encoder and episode, so
     the shared encoder's tokens are not computed again); a copy where a hard link cannot be made.
-    Returns how many were linked."""
+    Sharing the files is safe because ``train.cache_features`` never rewrites one in place (it writes a
+    temporary file and renames it over). Returns how many were linked or copied."""
     n = 0
     for f in sorted(Path(source).glob("*/*.pt")) if Path(source).is_dir() else []:
         target = Path(cache) / f.parent.name / f.name

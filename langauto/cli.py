@@ -362,9 +362,9 @@ def _drawn_seed(out: Path) -> int:
 
 def _run(args) -> int:
     from langauto.instructions import PRESETS as INSTRUCTION_PRESETS
-    from langauto.report import write_reports
+    from langauto.report import sandbox_of, write_reports
     from langauto.routes import default_route_file, load_routes
-    from langauto.runner import RunConfig, pending_runs, run_benchmark
+    from langauto.runner import RunConfig, pending_runs, read_results, run_benchmark
 
     if args.address and args.backend != "ray":
         raise UsageError("langauto run: argument --address: only with --backend ray")
@@ -401,6 +401,14 @@ def _run(args) -> int:
                     agent_first_step_timeout_s=args.agent_first_step_timeout_s, episode_logs=args.episode_logs,
                     route_seed=args.route_seed, video_dir=str(Path(args.out) / "videos") if args.video else "",
                     sandbox=_sandbox(args.sandbox, args.agent), scenarios=args.scenarios == "on")
+    if args.sandbox == "bwrap":  # asked for (a leaderboard run): no row of the folder may have run without it
+        results = Path(args.out) / "results.jsonl"
+        bare = [r for r in (read_results(results) if results.is_file() else [])
+                if sandbox_of(r) not in ("bwrap", "in-process")]
+        if bare:
+            raise UsageError(f"langauto run: argument --sandbox: {args.out} holds {len(bare)} rows whose agent ran "
+                             "without bubblewrap: use a new --out folder for a --sandbox bwrap run (--sandbox auto "
+                             "resumes it, each row saying what held its agent)")
     if not args.address and pending_runs(routes, cfg.reps, Path(args.out)):  # before any route runs (a cluster's
         trained_on = check_agent_starts(cfg)  # workers, not this machine, start it there; a finished run resumes
         if trained_on and args.rig and args.rig != trained_on and not args.rig_override:  # with none)

@@ -27,6 +27,7 @@ from langauto.episode import EpisodeLog, EpisodeWriter, compress, finish_partial
 from langauto.instructions import InstructionConfig
 from langauto.metrics import RunningScore, evaluate, timeout_s
 from langauto.pool import Task, run_pool
+from langauto.report import sandbox_of
 from langauto.rollout import Course, Rollout, Tick, scenario_course, start_course
 from langauto.routes import Route
 from sumo_scenarios.scenario import EgoSpec, PedestrianSpec, Scenario, TrafficSpec
@@ -35,8 +36,9 @@ from sumo_scenarios.sim import World
 LMDRIVE_VEHICLES = {"Town01": 120, "Town02": 100, "Town03": 120, "Town04": 200, "Town05": 120, "Town06": 150,
                     "Town07": 110, "Town10": 120}
 TIMING_FIELDS = ("wall_s", "steps_per_s")
-# settings that do not change a score: a folder may be resumed with other values (the sandbox too: a
-# machine that gained or lost bubblewrap resumes, and each row says what held its agent)
+# settings that do not change a score: a folder may be resumed with other values (the sandbox too: each
+# row says what held its agent, config.json's "sandboxes" lists them; `langauto run --sandbox bwrap`
+# refuses a folder with rows made without it)
 UNSCORED = ("reps", "record_dir", "wall_timeout_s", "episode_logs", "agent_step_timeout_s",
             "agent_first_step_timeout_s", "video_dir", "sandbox")
 # fields added since runs were first recorded whose value in those runs was not today's default
@@ -379,7 +381,8 @@ def run_benchmark(routes: list[Route], cfg: RunConfig, out_dir: Path, workers: i
                                  sort_keys=True) for r in rows})
     ended = {"route_seed_drawn": drawn_seed} if drawn_seed is not None and not pending_runs(routes, cfg.reps, out_dir) else {}
     config.write_text(json.dumps({"run": cfg.to_dict(), "routes": [r.id for r in routes],
-                                  "provenance": [json.loads(m) for m in made_by], **ended}, indent=1))
+                                  "provenance": [json.loads(m) for m in made_by],
+                                  "sandboxes": sorted({sandbox_of(r) for r in rows}), **ended}, indent=1))
     return rows
 
 

@@ -107,6 +107,8 @@ def test_a_recipe_runs_from_nothing_through_a_distillation_round_and_resumes(tmp
     assert json.loads((tmp_path / "frozen" / "recipe.json").read_text())["stages"]["encoder"]["reused"]
     source_tokens = sorted((tmp_path / "pipeline" / "features").glob("*/*.pt"))
     assert source_tokens  # the shared encoder's tokens were not computed again: the same files, hard-linked
+    assert ({p.name for p in (tmp_path / "frozen" / "pipeline" / "features").iterdir()}
+            == {p.name for p in (tmp_path / "pipeline" / "features").iterdir()})  # under the same encoder's hash
     for f in source_tokens:
         assert (tmp_path / "frozen" / "pipeline" / "features" / f.parent.name / f.name).samefile(f)
     model, _meta = load_checkpoint(last)
@@ -135,6 +137,23 @@ def test_link_cache_links_only_the_token_files_a_cache_lacks(tmp_path):
     assert (dst / "enc1" / "ep2.pt").read_bytes() == b"its own"  # what it had stays
     assert not (dst / "enc1" / "ep3.tmp").exists()
     assert link_cache(src, dst) == 0 and link_cache(tmp_path / "none", dst) == 0
+
+
+def test_link_cache_copies_where_it_cannot_link(tmp_path, monkeypatch):
+    import errno
+    from pathlib import Path
+
+    def cross_device(self, target):
+        raise OSError(errno.EXDEV, "Invalid cross-device link")
+
+    src, dst = tmp_path / "a", tmp_path / "b"
+    (src / "enc1").mkdir(parents=True)
+    (src / "enc1" / "ep1.pt").write_bytes(b"tokens")
+    monkeypatch.setattr(Path, "hardlink_to", cross_device)
+    assert link_cache(src, dst) == 1
+    copied = dst / "enc1" / "ep1.pt"
+    assert copied.read_bytes() == b"tokens" and not copied.samefile(src / "enc1" / "ep1.pt")
+    assert list((dst / "enc1").iterdir()) == [copied]  # no temporary file left
 
 
 def test_a_stage_cut_short_counts_its_seconds_over_every_run(tmp_path):

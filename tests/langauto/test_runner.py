@@ -120,9 +120,8 @@ def test_a_results_folder_refuses_another_configuration(tmp_path):
         run_benchmark(routes, RunConfig(agent="baseline"), tmp_path, workers=1, progress=False)
     more = run_benchmark(routes, RunConfig(reps=2), tmp_path, workers=1, progress=False)  # more reps: fine
     assert [r["rep"] for r in more] == [0, 1]
-    # another sandbox (a machine that gained bubblewrap since): resumed (the expert runs in-process anyway)
-    more = run_benchmark(routes, RunConfig(reps=3, sandbox="bwrap"), tmp_path, workers=1, progress=False)
-    assert [r["rep"] for r in more] == [0, 1, 2] and {r["isolation"] for r in more} == {"in-process"}
+    # another sandbox (a machine that gained bubblewrap since) is not another configuration
+    assert run_benchmark(routes, RunConfig(reps=2, sandbox="bwrap"), tmp_path, workers=1, progress=False) == more
 
 
 def test_a_run_config_comes_back_from_its_plain_data():

@@ -79,3 +79,28 @@ def test_the_sandbox_mode_is_checked_and_auto_falls_back():
             resolve("bwrap")
     with pytest.raises(ValueError, match="sandbox"):
         RunConfig(sandbox="auto")  # langauto run resolves auto before the run
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+@pytest.mark.skipif(bool(NO_BWRAP), reason=f"no sandbox here: {NO_BWRAP}")
+def test_a_bwrap_run_refuses_a_folder_with_rows_made_without_it(tmp_path, capsys):
+    import json
+
+    from langauto.cli import main as cli
+
+    out = tmp_path / "run"
+    base = ["run", "--agent", "tests.langauto.agents_for_tests:RaisesAgent", "--towns", "Town10", "--quiet",
+            "--out", str(out)]
+    assert cli(base + ["--sandbox", "none"]) == 0
+    assert json.loads((out / "config.json").read_text())["sandboxes"] == ["none"]
+    capsys.readouterr()
+    assert cli(base + ["--sandbox", "bwrap", "--reps", "2"]) == 2  # a leaderboard run's rows all in the sandbox
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "without bubblewrap" in err[0] and "2 rows" in err[0], err
+    assert len((out / "results.jsonl").read_text().splitlines()) == 2  # nothing ran
+    assert cli(base + ["--sandbox", "auto", "--reps", "2"]) == 0  # auto resumes it, each row saying which
+    config = json.loads((out / "config.json").read_text())
+    assert config["sandboxes"] == ["bwrap", "none"]
+    rows = [json.loads(ln) for ln in (out / "results.jsonl").read_text().splitlines()]
+    assert sorted((r["rep"], r["sandbox"]) for r in rows) == [(0, "none"), (0, "none"), (1, "bwrap"), (1, "bwrap")]
