@@ -11,7 +11,8 @@ controller's ``brake_flag_p``; one with the optional safety heads caps the desir
 leading off the road; ``safety=False`` switches that off). ``guard=True`` (not the paper's, off
 by default) adds ``bevdriver.guard``: the raw LiDAR points in the waypoints' corridor cap the desired
 speed so the car stops short of the first obstacle; ``guard`` may also be a dict of ``GuardConfig``
-fields (it is then on). ``done_reset=True`` uses the completion flag as LMDrive does: where P(instruction
+fields (it is then on). ``pid`` (a dict of ``PIDConfig`` fields) overrides the checkpoint's controller
+settings, e.g. ``{"turn_mode": "pursuit"}``. ``done_reset=True`` uses the completion flag as LMDrive does: where P(instruction
 done) passes 0.5, the history of frames is dropped (the instruction stays until the harness changes it).
 Nothing else reaches it: no route, no labels, no world state.
 """
@@ -31,7 +32,8 @@ class BEVDriverAgent(Agent):
     needs_sensors = True
 
     def __init__(self, checkpoint: str | None = None, threads: int = 1, blank_instruction: bool = False,
-                 safety: bool = True, guard: bool | dict = False, merge_lora: bool = False, done_reset: bool = False):
+                 safety: bool = True, guard: bool | dict = False, merge_lora: bool = False, done_reset: bool = False,
+                 pid: dict | None = None):
         import torch
 
         # one thread on purpose: with a second process busy beside it, OpenMP spin-waiting made a
@@ -51,7 +53,10 @@ class BEVDriverAgent(Agent):
         self.lidar_points = int(meta.get("lidar_points", 4096))
         self.rig = meta.get("rig", "default")  # the sensor rig its data was rendered with: langauto run renders it
         self.provenance = provenance(folder)  # its content hash (and recipe): every result row names it
-        self.controller = WaypointController(PIDConfig.from_dict(meta.get("pid", {})))
+        if pid is not None and not isinstance(pid, dict):
+            raise ValueError(f"pid: expected a dict of PIDConfig fields, got {pid!r}")
+        # the checkpoint's controller, with any fields the run overrides (e.g. {"turn_mode": "pursuit"})
+        self.controller = WaypointController(PIDConfig.from_dict({**meta.get("pid", {}), **(pid or {})}))
         # the safety layer (not the paper's): a checkpoint with the safety heads and their rule, unless switched off
         if not isinstance(safety, bool):
             raise ValueError(f"safety: expected true or false, got {safety!r}")

@@ -39,9 +39,17 @@ def pure_pursuit(ego, path_xy: np.ndarray, path_s: np.ndarray, s_m: float, looka
         if norm > 1e-6:
             tx, ty = tx - offset_m * hy / norm, ty + offset_m * hx / norm
     dx, dy = tx - rx, ty - ry
-    lx, ly = c * dx + s * dy, -s * dx + c * dy  # rear-axle frame
-    curvature = 2.0 * ly / max(lx * lx + ly * ly, 1e-3)
-    # the model turns about the box centre with slip: tan(beta) = tan(delta) / 2, yaw rate v sin(beta) / (L/2)
+    return steer_to_point(c * dx + s * dy, -s * dx + c * dy, params)  # the target in the rear-axle frame
+
+
+def steer_to_point(x_m: float, y_m: float, params: EgoParams) -> float:
+    """Steering (CARLA sign, + right, unclipped beyond [-1, 1] by the wheel's own limit) that drives
+    the rear axle on the circle through a point at ``(x_m, y_m)`` of its own frame (x forward, y left).
+
+    The ego model turns about the box centre with slip: tan(beta) = tan(delta) / 2, yaw rate
+    v sin(beta) / (L/2); the circle's curvature is 2 y / (x^2 + y^2) (pure pursuit).
+    """
+    curvature = 2.0 * y_m / max(x_m * x_m + y_m * y_m, 1e-3)
     wheel = math.atan(2.0 * math.tan(math.asin(max(-1.0, min(1.0, curvature * params.wheelbase_m / 2)))))
     return -wheel / params.max_steer_rad
 
@@ -84,9 +92,19 @@ class PIDConfig:
     max_speed_mps: float = 0.0  # the desired speed is capped here (0: no cap, LMDrive's)
     brake_flag_p: float = 0.5  # with a model's brake flag (not LMDrive's): brake when P(brake now) is above this
     brake_flag_min_speed_mps: float = 0.5  # ... at or above this speed only: it decides to stop, the waypoints hold it
+    # pid: LMDrive's turn PID on the aim's bearing (its gains were set for CARLA's cars) | pursuit (not
+    # LMDrive's): the wheel angle that puts the ego model on the circle through the aim point (pure
+    # pursuit, as the expert steers), the aim at least pursuit_min_m along the waypoints
+    turn_mode: str = "pid"
+    pursuit_min_m: float = 2.5
+    # not LMDrive's: the desired speed is capped at sqrt(this / curvature) of the circle the rear axle
+    # drives to the aim and to the fourth waypoint (the expert slows for 2.2 m/s^2 in bends); 0: off
+    bend_lat_mps2: float = 0.0
 
     def __post_init__(self):
-        check_numbers(self)
+        check_numbers(self, skip=("turn_mode",))
+        if self.turn_mode not in ("pid", "pursuit"):
+            raise ValueError(f"turn_mode: expected 'pid' or 'pursuit', got {self.turn_mode!r}")
         if self.brake_flag_p > 1:
             raise ValueError(f"brake_flag_p: expected a probability in [0, 1], got {self.brake_flag_p!r}")
         if self.waypoint_dt_s <= 0:
@@ -128,6 +146,31 @@ class ControlTrace:
     brake: bool
 
 
+def _along(wp: np.ndarray, dist_m: float) -> np.ndarray:
+    """The point ``dist_m`` along the polyline origin -> wp[0] -> ... (ego frame); the last waypoint where
+    the polyline is shorter."""
+    pts = np.vstack([np.zeros((1, 2)), wp])  # (K + 1, 2)
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)  # (K,)
+    s = np.concatenate([[0.0], np.cumsum(seg)])  # (K + 1,)
+    if dist_m >= s[-1]:
+        return pts[-1]
+    i = int(np.searchsorted(s, dist_m, side="right")) - 1
+    t = (dist_m - s[i]) / max(seg[i], 1e-9)
+    return pts[i] + t * (pts[i + 1] - pts[i])
+
+
+def bend_speed(wp: np.ndarray, cfg: PIDConfig, params: EgoParams) -> float:
+    """The speed (m/s) for ``cfg.bend_lat_mps2`` of lateral acceleration on the sharper of the two
+    circles the rear axle would drive: to the aim (``max(pursuit_min_m, |(wp0 + wp1) / 2|)`` along the
+    waypoints) and to the fourth waypoint (ego frame; inf where both are straight)."""
+    kappa = 0.0
+    for x, y in (_along(wp, max(cfg.pursuit_min_m, float(np.linalg.norm((wp[0] + wp[1]) / 2)))), wp[min(3, len(wp) - 1)]):
+        x = x + params.wheelbase_m / 2  # rear-axle frame
+        if x > 0:
+            kappa = max(kappa, abs(2.0 * y / max(x * x + y * y, 1e-3)))
+    return math.sqrt(cfg.bend_lat_mps2 / kappa) if kappa > 1e-6 else math.inf
+
+
 class WaypointController:
     """BEVDriver's waypoints -> Control: a turn PID on the aim bearing and a speed PID (LMDrive's rules).
 
@@ -135,7 +178,8 @@ class WaypointController:
     m), ``waypoint_dt_s`` apart. desired speed = |wp0 - wp1| / dt; aim = (wp0 + wp1) / 2;
     angle = bearing of the aim in degrees / 90, + right (CARLA's steer sign; LMDrive computes
     degrees(pi/2 - atan2(forward, right)) / 90 in its own frame, the same for aims ahead);
-    steer = clip(turn PID(angle), -1, 1); throttle = clip(speed PID(clip(desired - speed, 0, 0.35)),
+    steer = clip(turn PID(angle), -1, 1) (``turn_mode="pursuit"``: the ego model's wheel angle onto the
+    circle through the point ``max(pursuit_min_m, |aim|)`` along the waypoints, :func:`steer_to_point`); throttle = clip(speed PID(clip(desired - speed, 0, 0.35)),
     0, 0.75); brake (full, throttle 0) when desired < 0.1 m/s or speed / desired > 1.1, or, given a
     model's ``p_brake`` = P(brake now) (the optional brake flag), when it is above ``brake_flag_p``
     while the car moves at ``brake_flag_min_speed_mps`` or more (standing, the waypoints decide).
@@ -143,8 +187,8 @@ class WaypointController:
     ``max_speed_mps``: 0 brakes. Stateful: ``reset()`` at the start of each route.
     """
 
-    def __init__(self, cfg: PIDConfig = PIDConfig()):
-        self.cfg = cfg
+    def __init__(self, cfg: PIDConfig = PIDConfig(), params: EgoParams = EgoParams()):
+        self.cfg, self.params = cfg, params  # params: the ego model, for turn_mode "pursuit"
         self.turn = PID(cfg.turn_kp, cfg.turn_ki, cfg.turn_kd, cfg.turn_n)
         self.speed = PID(cfg.speed_kp, cfg.speed_ki, cfg.speed_kd, cfg.speed_n)
         self.last: ControlTrace | None = None
@@ -170,14 +214,22 @@ class WaypointController:
             if math.isnan(speed_limit_mps) or speed_limit_mps < 0:
                 raise ValueError(f"speed_limit_mps: expected a speed >= 0 (inf: none), got {speed_limit_mps!r}")
             desired = min(desired, float(speed_limit_mps))
+        if cfg.bend_lat_mps2 > 0:
+            desired = min(desired, bend_speed(wp, cfg, self.params))
         brake = desired < cfg.brake_speed_mps or desired <= 0.0 or speed / desired > cfg.brake_ratio
         if p_brake is not None and speed >= cfg.brake_flag_min_speed_mps:
             brake = brake or p_brake > cfg.brake_flag_p
         aim = (wp[0] + wp[1]) / 2.0  # (2,) ego frame
+        if cfg.turn_mode == "pursuit":
+            aim = _along(wp, max(cfg.pursuit_min_m, float(np.linalg.norm(aim))))
         angle = -math.degrees(math.atan2(aim[1], aim[0])) / 90.0  # + right: y is left in the ego frame
         if speed < cfg.still_speed_mps:
             angle = 0.0
-        steer = min(1.0, max(-1.0, self.turn.step(angle)))
+        if cfg.turn_mode == "pursuit":
+            steer = 0.0 if angle == 0.0 else steer_to_point(aim[0] + self.params.wheelbase_m / 2, aim[1], self.params)
+            steer = min(1.0, max(-1.0, steer))
+        else:
+            steer = min(1.0, max(-1.0, self.turn.step(angle)))
         delta = min(cfg.clip_delta_mps, max(0.0, desired - speed))
         throttle = min(cfg.max_throttle, max(0.0, self.speed.step(delta)))
         if brake:

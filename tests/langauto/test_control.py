@@ -161,3 +161,48 @@ def test_tracks_a_circle_with_the_bicycle_model(ccw):
     assert max(abs(e) for e in radial) < 0.3  # stays on the circle
     assert np.mean(speeds[50:]) == pytest.approx(speed, abs=0.25) and max(speeds) < 1.15 * speed
     assert sign * turned * radius == pytest.approx(speed * 10 - 5, abs=5)  # ~45 m along it (the first ~2 s speeding up)
+
+
+def _circle_run(radius_m, speed_mps, cfg, seconds=6.0, dt=0.1):
+    """Drive the bicycle model from standstill on a left circle with waypoints placed on it; the largest
+    radial error after the first 2 s, m."""
+
+    def waypoints(m):
+        phi = math.atan2(m.y_m, m.x_m) + speed_mps * 0.5 * np.arange(1, 6) / radius_m
+        dx, dy = radius_m * np.cos(phi) - m.x_m, radius_m * np.sin(phi) - m.y_m
+        c, s = math.cos(m.yaw_rad), math.sin(m.yaw_rad)
+        return np.column_stack([c * dx + s * dy, -s * dx + c * dy])
+
+    m, ctl, errors = EgoMotion(radius_m, 0.0, math.pi / 2, 0.0), WaypointController(cfg), []
+    for k in range(int(seconds / dt)):
+        m = bicycle_step(m, ctl.step(waypoints(m), m.speed_mps), dt)
+        if k * dt >= 2.0:
+            errors.append(abs(math.hypot(m.x_m, m.y_m) - radius_m))
+    return max(errors)
+
+
+def test_pursuit_holds_a_tight_bend_that_lmdrives_turn_pid_runs_wide():
+    # a 6 m bend at 4 m/s (a town junction's turn): the ego model's wheel angle onto the aim's circle
+    # keeps the car on it; LMDrive's turn PID, its gains set for CARLA's cars, runs wide
+    pursuit = _circle_run(6.0, 4.0, PIDConfig(turn_mode="pursuit"))
+    pid = _circle_run(6.0, 4.0, PIDConfig())
+    assert pursuit < 0.5
+    assert pid > 2 * pursuit
+
+
+def test_pursuit_is_a_config_choice_that_rejects_unknown_modes():
+    assert PIDConfig().turn_mode == "pid"  # LMDrive's, the default
+    assert PIDConfig.from_dict({"turn_mode": "pursuit"}).turn_mode == "pursuit"
+    with pytest.raises(ValueError, match="turn_mode"):
+        PIDConfig(turn_mode="stanley")
+
+
+def test_pursuit_aims_at_least_its_minimum_along_the_waypoints():
+    # standing-start waypoints 0.3 m apart: the aim is 2.5 m along them, not the midpoint 0.45 m away
+    wp = np.array([(0.3 * k, 0.0) for k in range(1, 6)])
+    wp[:, 1] = 0.1 * wp[:, 0] ** 2  # bending left
+    ctl = WaypointController(PIDConfig(turn_mode="pursuit"))
+    ctl.step(wp, 1.0)
+    assert ctl.last.aim_xy[0] == pytest.approx(wp[-1, 0], abs=1e-6)  # 1.5 m of polyline < 2.5: its end
+    ctl.step(np.array([(1.0 * k, 0.0) for k in range(1, 6)]), 1.0)
+    assert ctl.last.aim_xy == pytest.approx((2.5, 0.0))
