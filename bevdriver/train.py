@@ -67,6 +67,7 @@ class TrainConfig:
     #   | frozen: none, the adapters taken out (LMDrive's frozen LLM: only the Q-Former, projection and heads learn)
     waypoint_target: str = "route"  # stages 2-3: driven (the expert's future positions, LMDrive's) | route: moved
     #   onto the route's centreline (recorder format 3), pointing back to the lane's centre from wherever the car is
+    #   (on a student's episodes: at the pace the car went, the student's or the expert's where it took over)
     #   | plan: the expert's own plan at each frame (format 4), which stops where the expert stops
     #   | mixed: route on the expert's own collections, plan on the episodes a distillation student drove
     waypoint_prior: str = "speed"  # stages 2-3: none (the paper's) | speed: the GRU head learns the change from driving on at the current speed
@@ -160,10 +161,10 @@ class WindowDataset(Dataset):
         self.items: list[tuple[Path, dict, int]] = []
         episodes = BD.episodes_in(root)
         driven_by_student = {ep for ep in episodes if _student_frames(ep)}
-        if driven_by_student and waypoint_target not in ("plan", "mixed"):
+        if driven_by_student and waypoint_target == "driven":
             raise ValueError(f"waypoint_target {waypoint_target!r}: {min(driven_by_student).name} was driven by a "
                              "student (langauto collect --student), whose own path is no target: train on "
-                             "--waypoint-target plan or mixed")
+                             "--waypoint-target route, plan or mixed")
         self.target_of = {ep: ("plan" if ep in driven_by_student else "route") if waypoint_target == "mixed"
                           else waypoint_target for ep in episodes}  # episode folder -> its frames' target
         for ep_dir in episodes:

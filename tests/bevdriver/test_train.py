@@ -212,10 +212,20 @@ def test_a_round_trains_on_the_earlier_data_and_its_own_encoding_only_its_new_ep
     assert load_checkpoint(ckpt)[1]["trained"]["data"] == run["data"]
     windows = WindowDataset(both, 8, 8, 1024, waypoint_target="plan")
     assert {ep.parent for ep, _c, _e in windows.items} == {data, student_data}
-    # the student's own path is no target: the driven or centreline positions of its frames are refused
-    for target in ("driven", "route"):
-        with pytest.raises(ValueError, match="driven by a student"):
-            WindowDataset(both, 8, 8, 1024, waypoint_target=target)
+    # the student's own path is no target: its driven positions are refused
+    with pytest.raises(ValueError, match="driven by a student"):
+        WindowDataset(both, 8, 8, 1024, waypoint_target="driven")
+    # the centreline target is one: where the student drifts, it points back to the lane's centre
+    route = WindowDataset(both, 8, 8, 1024, waypoint_target="route")
+    for i, (ep_dir, _clip, end) in enumerate(route.items):
+        if ep_dir.parent == student_data:
+            meas = D.read_measurements(D.frame_dir(ep_dir, end))
+            item = route[i]
+            last = item["waypoints"][int(item["valid"].sum()) - 1].tolist()
+            assert last == D.waypoint_targets(meas["route_waypoints"]).tolist()
+            break
+    else:
+        raise AssertionError("no window of the student's episodes")
     # mixed: the expert's own episodes keep the centreline target, the student's take the expert's plan
     mixed = WindowDataset(both, 8, 8, 1024, waypoint_target="mixed")
     assert mixed.items == windows.items
