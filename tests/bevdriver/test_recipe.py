@@ -38,6 +38,10 @@ def test_every_preset_says_every_stage_and_round_trips():
     assert shared_stages(mixed, tiny) == tiny.stages() and shared_stages(wide_dagger, wide) == wide.stages()
     assert mixed.rounds[0].train == dataclasses.replace(PRESETS["tiny-dagger"].rounds[0].train, waypoint_target="mixed")
     assert wide_dagger.rounds == mixed.rounds
+    route = PRESETS["tiny-dagger-route"]  # the centreline target on the student's episodes too, nothing drawn more
+    assert shared_stages(route, tiny) == tiny.stages()
+    assert route.rounds[0].train == dataclasses.replace(mixed.rounds[0].train, waypoint_target="route", brake_repeat=1,
+                                                        go_repeat=1)
     # a setting that a stage never reads (a default changed since a folder was written) keeps its stages alike
     drift = dataclasses.replace(wide, encoder=dataclasses.replace(wide.encoder, lateral_loss="l1", max_speed_mps=0.0,
                                                                   waypoint_target="driven"),
