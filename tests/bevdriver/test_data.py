@@ -182,3 +182,18 @@ def test_the_completion_flag_drops_the_history_when_asked(episode):
         assert len(agent.model._frames) == (0 if reset else 5) and agent.resets == (5 if reset else 0)
     with pytest.raises(ValueError, match="done_reset"):
         BEVDriverAgent(done_reset="yes")
+
+
+def test_the_pid_option_overrides_the_checkpoints_controller_settings():
+    """pid: PIDConfig fields over the checkpoint's own (its 4 m/s cap kept where not named)."""
+    from bevdriver.agent import BEVDriverAgent
+
+    plain = BEVDriverAgent()
+    agent = BEVDriverAgent(pid={"turn_mode": "pursuit", "pursuit_min_m": 3.0})
+    assert plain.controller.cfg.turn_mode == "pid" and plain.controller.cfg.max_speed_mps == 4.0
+    cfg = agent.controller.cfg
+    assert (cfg.turn_mode, cfg.pursuit_min_m, cfg.max_speed_mps) == ("pursuit", 3.0, 4.0)
+    with pytest.raises(ValueError, match="pid"):
+        BEVDriverAgent(pid="pursuit")
+    with pytest.raises(ValueError, match="turn_mod"):
+        BEVDriverAgent(pid={"turn_mod": "pursuit"})  # a typo is an unknown key
