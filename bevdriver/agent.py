@@ -12,8 +12,9 @@ leading off the road; ``safety=False`` switches that off). ``guard=True`` (not t
 by default) adds ``bevdriver.guard``: the raw LiDAR points in the waypoints' corridor cap the desired
 speed so the car stops short of the first obstacle; ``guard`` may also be a dict of ``GuardConfig``
 fields (it is then on). ``pid`` (a dict of ``PIDConfig`` fields) overrides the checkpoint's controller
-settings, e.g. ``{"turn_mode": "pursuit"}``. ``done_reset=True`` uses the completion flag as LMDrive does: where P(instruction
-done) passes 0.5, the history of frames is dropped (the instruction stays until the harness changes it).
+settings, e.g. ``{"turn_mode": "pursuit"}``. ``done_reset=True`` uses the completion flag as LMDrive
+does: where P(instruction done) passes 0.5, the history of frames is dropped (the instruction stays
+until the harness changes it).
 Nothing else reaches it: no route, no labels, no world state.
 """
 
@@ -44,6 +45,9 @@ class BEVDriverAgent(Agent):
         from bevdriver.safety import SafetyConfig
         from langauto.control import PIDConfig, WaypointController
 
+        if pid is not None and not isinstance(pid, dict):
+            raise ValueError(f"pid: expected a dict of PIDConfig fields, got {pid!r}")
+        PIDConfig.from_dict(pid or {})  # an unknown or bad field fails before the model loads
         folder = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         self.model, meta = load_checkpoint(folder)
         if not isinstance(merge_lora, bool):
@@ -53,8 +57,6 @@ class BEVDriverAgent(Agent):
         self.lidar_points = int(meta.get("lidar_points", 4096))
         self.rig = meta.get("rig", "default")  # the sensor rig its data was rendered with: langauto run renders it
         self.provenance = provenance(folder)  # its content hash (and recipe): every result row names it
-        if pid is not None and not isinstance(pid, dict):
-            raise ValueError(f"pid: expected a dict of PIDConfig fields, got {pid!r}")
         # the checkpoint's controller, with any fields the run overrides (e.g. {"turn_mode": "pursuit"})
         self.controller = WaypointController(PIDConfig.from_dict({**meta.get("pid", {}), **(pid or {})}))
         # the safety layer (not the paper's): a checkpoint with the safety heads and their rule, unless switched off

@@ -151,8 +151,8 @@ PRESETS: dict[str, Recipe] = {r.name: r for r in (
            "collection (where it stood it drives off later), the plan only on the episodes the student drove",
            **_tiny_stages(), rounds=(_round(_OURS, "mixed", brake_repeat=2, go_repeat=4),)),
     Recipe("tiny-dagger-route", "tiny, then one distillation round driven by its checkpoint with the centreline "
-           "target on every episode (the student's drift leads back to the lane, at the pace the car went: no stop "
-           "is learnt from the round), no window kind drawn more",
+           "target on every episode (the student's drift leads back to the lane, at the pace the car went: it stops "
+           "only where the car stood), no braking or start windows drawn more",
            **_tiny_stages(), rounds=(_round(_OURS, "route"),)),
     Recipe("tiny-wide-dagger", "tiny-wide, then tiny-dagger-mixed's round driven by its checkpoint (on 3 routes per "
            "town and tier, rendered on the tiny rig)",

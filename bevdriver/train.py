@@ -163,7 +163,7 @@ class WindowDataset(Dataset):
         driven_by_student = {ep for ep in episodes if _student_frames(ep)}
         if driven_by_student and waypoint_target == "driven":
             raise ValueError(f"waypoint_target {waypoint_target!r}: {min(driven_by_student).name} was driven by a "
-                             "student (langauto collect --student), whose own path is no target: train on "
+                             "student (langauto collect --student), whose own driven positions are no target: train on "
                              "--waypoint-target route, plan or mixed")
         self.target_of = {ep: ("plan" if ep in driven_by_student else "route") if waypoint_target == "mixed"
                           else waypoint_target for ep in episodes}  # episode folder -> its frames' target

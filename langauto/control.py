@@ -43,8 +43,8 @@ def pure_pursuit(ego, path_xy: np.ndarray, path_s: np.ndarray, s_m: float, looka
 
 
 def steer_to_point(x_m: float, y_m: float, params: EgoParams) -> float:
-    """Steering (CARLA sign, + right, unclipped beyond [-1, 1] by the wheel's own limit) that drives
-    the rear axle on the circle through a point at ``(x_m, y_m)`` of its own frame (x forward, y left).
+    """Steering (CARLA sign, + right; not clipped: up to (pi / 2) / max_steer_rad) that drives the
+    rear axle on the circle through a point at ``(x_m, y_m)`` of its own frame (x forward, y left).
 
     The ego model turns about the box centre with slip: tan(beta) = tan(delta) / 2, yaw rate
     v sin(beta) / (L/2); the circle's curvature is 2 y / (x^2 + y^2) (pure pursuit).
@@ -161,30 +161,35 @@ def _along(wp: np.ndarray, dist_m: float) -> np.ndarray:
 
 def bend_speed(wp: np.ndarray, cfg: PIDConfig, params: EgoParams) -> float:
     """The speed (m/s) for ``cfg.bend_lat_mps2`` of lateral acceleration on the sharper of the two
-    circles the rear axle would drive: to the aim (``max(pursuit_min_m, |(wp0 + wp1) / 2|)`` along the
-    waypoints) and to the fourth waypoint (ego frame; inf where both are straight)."""
+    circles the rear axle would drive: to the point ``max(pursuit_min_m, |(wp0 + wp1) / 2|)`` along the
+    waypoints (pursuit's aim, in either turn mode) and to the fourth waypoint. Only points ahead of
+    the box centre count (ego frame); inf where none is, or where both circles are straight."""
+    aim = _along(wp, max(cfg.pursuit_min_m, float(np.linalg.norm((wp[0] + wp[1]) / 2))))
     kappa = 0.0
-    for x, y in (_along(wp, max(cfg.pursuit_min_m, float(np.linalg.norm((wp[0] + wp[1]) / 2)))), wp[min(3, len(wp) - 1)]):
-        x = x + params.wheelbase_m / 2  # rear-axle frame
+    for x, y in (aim, wp[min(3, len(wp) - 1)]):
         if x > 0:
-            kappa = max(kappa, abs(2.0 * y / max(x * x + y * y, 1e-3)))
+            x = x + params.wheelbase_m / 2  # rear-axle frame
+            kappa = max(kappa, abs(2.0 * y / (x * x + y * y)))
     return math.sqrt(cfg.bend_lat_mps2 / kappa) if kappa > 1e-6 else math.inf
 
 
 class WaypointController:
     """BEVDriver's waypoints -> Control: a turn PID on the aim bearing and a speed PID (LMDrive's rules).
 
-    ``step(waypoints, speed_mps, p_brake=None, speed_limit_mps=None)`` with waypoints (K >= 2, 2) in the ego frame (x forward, y left,
-    m), ``waypoint_dt_s`` apart. desired speed = |wp0 - wp1| / dt; aim = (wp0 + wp1) / 2;
+    ``step(waypoints, speed_mps, p_brake=None, speed_limit_mps=None)`` with waypoints (K >= 2, 2) in
+    the ego frame (x forward, y left, m), ``waypoint_dt_s`` apart. desired speed = |wp0 - wp1| / dt;
+    aim = (wp0 + wp1) / 2;
     angle = bearing of the aim in degrees / 90, + right (CARLA's steer sign; LMDrive computes
     degrees(pi/2 - atan2(forward, right)) / 90 in its own frame, the same for aims ahead);
     steer = clip(turn PID(angle), -1, 1) (``turn_mode="pursuit"``: the ego model's wheel angle onto the
-    circle through the point ``max(pursuit_min_m, |aim|)`` along the waypoints, :func:`steer_to_point`); throttle = clip(speed PID(clip(desired - speed, 0, 0.35)),
-    0, 0.75); brake (full, throttle 0) when desired < 0.1 m/s or speed / desired > 1.1, or, given a
+    circle through the point ``max(pursuit_min_m, |aim|)`` along the waypoints, :func:`steer_to_point`);
+    throttle = clip(speed PID(clip(desired - speed, 0, 0.35)), 0, 0.75); brake (full, throttle 0)
+    when desired < 0.1 m/s or speed / desired > 1.1, or, given a
     model's ``p_brake`` = P(brake now) (the optional brake flag), when it is above ``brake_flag_p``
     while the car moves at ``brake_flag_min_speed_mps`` or more (standing, the waypoints decide).
     ``speed_limit_mps`` (a safety layer's cap, e.g. ``bevdriver.safety``) caps the desired speed like
-    ``max_speed_mps``: 0 brakes. Stateful: ``reset()`` at the start of each route.
+    ``max_speed_mps``: 0 brakes; so does ``bend_lat_mps2`` > 0 (:func:`bend_speed`), through the same
+    brake rule (faster than 1.1 x the capped speed: full brake). Stateful: ``reset()`` at the start of each route.
     """
 
     def __init__(self, cfg: PIDConfig = PIDConfig(), params: EgoParams = EgoParams()):

@@ -217,15 +217,17 @@ def test_a_round_trains_on_the_earlier_data_and_its_own_encoding_only_its_new_ep
         WindowDataset(both, 8, 8, 1024, waypoint_target="driven")
     # the centreline target is one: where the student drifts, it points back to the lane's centre
     route = WindowDataset(both, 8, 8, 1024, waypoint_target="route")
+    assert set(route.target_of.values()) == {"route"} and route.items == windows.items
+    checked, not_the_plan = 0, 0
     for i, (ep_dir, _clip, end) in enumerate(route.items):
         if ep_dir.parent == student_data:
             meas = D.read_measurements(D.frame_dir(ep_dir, end))
             item = route[i]
             last = item["waypoints"][int(item["valid"].sum()) - 1].tolist()
             assert last == D.waypoint_targets(meas["route_waypoints"]).tolist()
-            break
-    else:
-        raise AssertionError("no window of the student's episodes")
+            checked += 1
+            not_the_plan += last != D.waypoint_targets(meas["plan_waypoints"]).tolist()
+    assert checked and not_the_plan  # the student's windows, on the centreline target, not the plan's
     # mixed: the expert's own episodes keep the centreline target, the student's take the expert's plan
     mixed = WindowDataset(both, 8, 8, 1024, waypoint_target="mixed")
     assert mixed.items == windows.items

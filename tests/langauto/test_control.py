@@ -163,9 +163,9 @@ def test_tracks_a_circle_with_the_bicycle_model(ccw):
     assert sign * turned * radius == pytest.approx(speed * 10 - 5, abs=5)  # ~45 m along it (the first ~2 s speeding up)
 
 
-def _circle_run(radius_m, speed_mps, cfg, seconds=6.0, dt=0.1):
+def _circle_run(radius_m, speed_mps, cfg, seconds=6.0, dt=0.1, speeds=None):
     """Drive the bicycle model from standstill on a left circle with waypoints placed on it; the largest
-    radial error after the first 2 s, m."""
+    radial error after the first 2 s, m (``speeds``: a list that gets the speed of each of those steps)."""
 
     def waypoints(m):
         phi = math.atan2(m.y_m, m.x_m) + speed_mps * 0.5 * np.arange(1, 6) / radius_m
@@ -178,15 +178,18 @@ def _circle_run(radius_m, speed_mps, cfg, seconds=6.0, dt=0.1):
         m = bicycle_step(m, ctl.step(waypoints(m), m.speed_mps), dt)
         if k * dt >= 2.0:
             errors.append(abs(math.hypot(m.x_m, m.y_m) - radius_m))
+            if speeds is not None:
+                speeds.append(m.speed_mps)
     return max(errors)
 
 
-def test_pursuit_holds_a_tight_bend_that_lmdrives_turn_pid_runs_wide():
-    # a 6 m bend at 4 m/s (a town junction's turn): the ego model's wheel angle onto the aim's circle
-    # keeps the car on it; LMDrive's turn PID, its gains set for CARLA's cars, runs wide
+def test_pursuit_holds_a_tight_bend_closer_than_lmdrives_turn_pid():
+    # a 6 m bend at 4 m/s (a town junction's turn), exact waypoints: the ego model's wheel angle onto
+    # the aim's circle keeps the car on it; LMDrive's turn PID, its gains set for CARLA's cars, lags
+    # into it (both stay within half a metre: with exact waypoints neither leaves the lane)
     pursuit = _circle_run(6.0, 4.0, PIDConfig(turn_mode="pursuit"))
     pid = _circle_run(6.0, 4.0, PIDConfig())
-    assert pursuit < 0.5
+    assert pursuit < 0.5 and pid < 0.5
     assert pid > 2 * pursuit
 
 
@@ -206,3 +209,29 @@ def test_pursuit_aims_at_least_its_minimum_along_the_waypoints():
     assert ctl.last.aim_xy[0] == pytest.approx(wp[-1, 0], abs=1e-6)  # 1.5 m of polyline < 2.5: its end
     ctl.step(np.array([(1.0 * k, 0.0) for k in range(1, 6)]), 1.0)
     assert ctl.last.aim_xy == pytest.approx((2.5, 0.0))
+
+
+def test_the_bend_speed_is_the_lateral_acceleration_on_the_waypoints_circle():
+    from langauto.control import bend_speed
+    from sumo_scenarios.ego import EgoParams
+
+    cfg, params = PIDConfig(bend_lat_mps2=2.2), EgoParams()
+    assert bend_speed(_straight(4.0), cfg, params) == math.inf
+    assert bend_speed(np.zeros((5, 2)), cfg, params) == math.inf  # standing waypoints: no bend
+    behind = np.array([(-1.0 - 0.05 * k, 0.3 * k) for k in range(5)])  # all behind the box centre: ignored
+    assert bend_speed(behind, cfg, params) == math.inf
+    # v = sqrt(a r) on about the bend's radius (the rear axle's circle to a point of it is not quite
+    # the bend's own), and slower the tighter the bend
+    speeds = [bend_speed(_arc(r, 4.0), cfg, params) for r in (6.0, 12.0, 30.0)]
+    assert math.sqrt(2.2 * 6.0 * 0.5) < speeds[0] < math.sqrt(2.2 * 6.0 * 2.0)
+    assert speeds[0] < speeds[1] < speeds[2]
+    repeated = np.repeat(_arc(6.0, 4.0)[:3], [2, 2, 1], axis=0)  # repeated waypoints (zero-length segments)
+    assert math.isfinite(bend_speed(repeated, cfg, params))
+
+
+def test_the_bend_speed_slows_the_car_on_a_tight_bend():
+    fast, slow = [], []
+    _circle_run(6.0, 4.0, PIDConfig(), speeds=fast)
+    _circle_run(6.0, 4.0, PIDConfig(bend_lat_mps2=2.2), speeds=slow)
+    limit = math.sqrt(2.2 * 6.0)  # about 3.6 m/s on the 6 m circle
+    assert np.mean(fast[-20:]) > limit + 0.2 and np.mean(slow[-20:]) < limit + 0.2
