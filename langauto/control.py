@@ -159,14 +159,18 @@ def _along(wp: np.ndarray, dist_m: float) -> np.ndarray:
     return pts[i] + t * (pts[i + 1] - pts[i])
 
 
+def _pursuit_aim(wp: np.ndarray, cfg: PIDConfig) -> np.ndarray:
+    """Pursuit's aim (ego frame): the point ``max(pursuit_min_m, |(wp0 + wp1) / 2|)`` along the waypoints."""
+    return _along(wp, max(cfg.pursuit_min_m, float(np.linalg.norm((wp[0] + wp[1]) / 2))))
+
+
 def bend_speed(wp: np.ndarray, cfg: PIDConfig, params: EgoParams) -> float:
     """The speed (m/s) for ``cfg.bend_lat_mps2`` of lateral acceleration on the sharper of the two
     circles the rear axle would drive: to the point ``max(pursuit_min_m, |(wp0 + wp1) / 2|)`` along the
     waypoints (pursuit's aim, in either turn mode) and to the fourth waypoint. Only points ahead of
     the box centre count (ego frame); inf where none is, or where both circles are straight."""
-    aim = _along(wp, max(cfg.pursuit_min_m, float(np.linalg.norm((wp[0] + wp[1]) / 2))))
     kappa = 0.0
-    for x, y in (aim, wp[min(3, len(wp) - 1)]):
+    for x, y in (_pursuit_aim(wp, cfg), wp[min(3, len(wp) - 1)]):
         if x > 0:
             x = x + params.wheelbase_m / 2  # rear-axle frame
             kappa = max(kappa, abs(2.0 * y / (x * x + y * y)))
@@ -224,17 +228,15 @@ class WaypointController:
         brake = desired < cfg.brake_speed_mps or desired <= 0.0 or speed / desired > cfg.brake_ratio
         if p_brake is not None and speed >= cfg.brake_flag_min_speed_mps:
             brake = brake or p_brake > cfg.brake_flag_p
-        aim = (wp[0] + wp[1]) / 2.0  # (2,) ego frame
-        if cfg.turn_mode == "pursuit":
-            aim = _along(wp, max(cfg.pursuit_min_m, float(np.linalg.norm(aim))))
+        aim = _pursuit_aim(wp, cfg) if cfg.turn_mode == "pursuit" else (wp[0] + wp[1]) / 2.0  # (2,) ego frame
         angle = -math.degrees(math.atan2(aim[1], aim[0])) / 90.0  # + right: y is left in the ego frame
         if speed < cfg.still_speed_mps:
             angle = 0.0
-        if cfg.turn_mode == "pursuit":
+        if cfg.turn_mode == "pursuit":  # standing still (angle 0), straight on
             steer = 0.0 if angle == 0.0 else steer_to_point(aim[0] + self.params.wheelbase_m / 2, aim[1], self.params)
-            steer = min(1.0, max(-1.0, steer))
         else:
-            steer = min(1.0, max(-1.0, self.turn.step(angle)))
+            steer = self.turn.step(angle)
+        steer = min(1.0, max(-1.0, steer))
         delta = min(cfg.clip_delta_mps, max(0.0, desired - speed))
         throttle = min(cfg.max_throttle, max(0.0, self.speed.step(delta)))
         if brake:
