@@ -14,7 +14,10 @@ speed so the car stops short of the first obstacle; ``guard`` may also be a dict
 fields (it is then on). ``pid`` (a dict of ``PIDConfig`` fields) overrides the checkpoint's controller
 settings, e.g. ``{"turn_mode": "pursuit"}``. ``done_reset=True`` uses the completion flag as LMDrive
 does: where P(instruction done) passes 0.5, the history of frames is dropped (the instruction stays
-until the harness changes it).
+until the harness changes it). ``lane=DIR`` (not the paper's, off by default) adds ``bevdriver.lane``:
+a LiDAR lane head (a folder written by ``bevdriver train-lane``) sees the car's offset and heading in
+its lane, and the waypoints are moved sideways back onto it before anything else reads them; ``lane``
+may also be a dict ``{"path": DIR, ...}`` with the rule's ``LaneConfig`` fields (the gains, the clip).
 Nothing else reaches it: no route, no labels, no world state.
 """
 
@@ -34,7 +37,7 @@ class BEVDriverAgent(Agent):
 
     def __init__(self, checkpoint: str | None = None, threads: int = 1, blank_instruction: bool = False,
                  safety: bool = True, guard: bool | dict = False, merge_lora: bool = False, done_reset: bool = False,
-                 pid: dict | None = None):
+                 pid: dict | None = None, lane: str | dict = ""):
         import torch
 
         # one thread on purpose: with a second process busy beside it, OpenMP spin-waiting made a
@@ -73,12 +76,19 @@ class BEVDriverAgent(Agent):
         else:
             raise ValueError(f"guard: expected true, false or a dict of GuardConfig fields, got {guard!r}")
         self.last_guard: tuple[float, float] | None = None  # (speed cap m/s, obstacle arc m) of the last step
+        self.lane = _lane_head(lane)  # the LiDAR lane head, or None
+        if self.lane is not None:
+            from bevdriver.lane import lane_hash
+
+            self.provenance = {**self.provenance, "lane": lane_hash(_lane_folder(lane))}
+        self.last_lane = None  # the lane head's LaneEstimate of the last step
         self.blank_instruction = bool(blank_instruction)  # the language ablation: the model reads ""
         if not isinstance(done_reset, bool):
             raise ValueError(f"done_reset: expected true or false, got {done_reset!r}")
         self.done_reset = done_reset
         self.resets = 0  # history drops by the completion flag this route
         self.last_waypoints = None  # (5, 2) ego frame, for whoever draws them
+        self.last_model_waypoints = None
         self.last_p_done = 0.0
         self.last_p_brake = None  # P(brake now) when the checkpoint has the brake flag
         self.last_notes: dict[str, float] = {}  # the last step's numbers for the episode log
@@ -99,26 +109,56 @@ class BEVDriverAgent(Agent):
         text = "" if self.blank_instruction else obs.instruction
         out = self.model.step(cams, x["lidar"], obs.speed_mps, text)
         self.last_waypoints, self.last_p_done, self.last_p_brake = out.waypoints, out.p_done, out.p_brake
+        self.last_model_waypoints = out.waypoints  # the model's own (last_waypoints: after the lane rule, if on)
         if self.done_reset and out.p_done > 0.5:  # the instruction is done: what comes next starts a fresh history
             self.model.forget_frames()
             self.resets += 1
+        waypoints = out.waypoints  # (5, 2) ego frame: what the rules and the controller read
+        if self.lane is not None:
+            from bevdriver.lane import lane_shift
+
+            self.last_lane = self.lane.estimate(frame.lidar)
+            waypoints = lane_shift(waypoints, self.last_lane, self.lane.cfg)
+            self.last_waypoints = waypoints
         limit = None
         if self.safety is not None:
             from bevdriver.safety import speed_limit
 
             seen = out.perception
-            self.last_limit = speed_limit(seen.detection, seen.p_light, seen.p_junction, out.waypoints, self.safety,
+            self.last_limit = speed_limit(seen.detection, seen.p_light, seen.p_junction, waypoints, self.safety,
                                           seen.offroad)
             limit = self.last_limit[0]
         if self.guard is not None:
             from bevdriver.guard import guard_limit
 
-            self.last_guard = guard_limit(frame.lidar, out.waypoints, self.guard)
+            self.last_guard = guard_limit(frame.lidar, waypoints, self.guard)
             limit = self.last_guard[0] if limit is None else min(limit, self.last_guard[0])
-        control = self.controller.step(out.waypoints, obs.speed_mps, out.p_brake, limit)
+        control = self.controller.step(waypoints, obs.speed_mps, out.p_brake, limit)
         # the episode log's notes: the desired speed the waypoints ask for before any cap, and after them
         wp = out.waypoints
         raw = float(((wp[0] - wp[1]) ** 2).sum() ** 0.5) / self.controller.cfg.waypoint_dt_s
         self.last_notes = {"desired_raw_mps": raw, "desired_mps": self.controller.last.desired_speed_mps,
                            "p_done": out.p_done, **({"p_brake": out.p_brake} if out.p_brake is not None else {})}
+        if self.last_lane is not None:
+            self.last_notes.update({"lane_offset_m": self.last_lane.offset_m, "lane_heading_rad": self.last_lane.heading_rad,
+                                    "lane_p_junction": self.last_lane.p_junction})
         return control
+
+
+def _lane_folder(lane: str | dict) -> str:
+    return lane.get("path", "") if isinstance(lane, dict) else lane
+
+
+def _lane_head(lane: str | dict):
+    """The ``lane`` option: "" (off), a lane folder, or {"path": folder, LaneConfig rule fields...}."""
+    if not isinstance(lane, (str, dict)) or isinstance(lane, bool):
+        raise ValueError(f"lane: expected a lane folder (bevdriver train-lane's OUT/lane) or a dict with its \"path\", "
+                         f"got {lane!r}")
+    folder = _lane_folder(lane)
+    if not folder:
+        if isinstance(lane, dict):
+            raise ValueError("lane: the dict needs a \"path\" (the lane folder)")
+        return None
+    from bevdriver.lane import load_lane
+
+    return load_lane(folder, {k: v for k, v in lane.items() if k != "path"} if isinstance(lane, dict) else None)

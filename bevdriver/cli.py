@@ -5,6 +5,7 @@ bevdriver build-llm OUT                     the tiny Llama + BPE tokenizer as a 
 bevdriver train-encoder --data D --out RUN  stage 1 (bevdriver.train encoder)
 bevdriver train --data D --init CKPT --out RUN [--end-to-end]   stage 2 (or the stage-3 ablation)
 bevdriver train-safety --data D --init CKPT --out RUN           the optional safety heads (bevdriver.safety)
+bevdriver train-lane --data D [D ...] --out RUN                 the optional LiDAR lane head (bevdriver.lane)
 bevdriver eval-open-loop --checkpoint CKPT --data VAL          ADE / FDE / completion accuracy
 bevdriver recipe NAME --out DIR             a named recipe (bevdriver.recipe), every stage, resumable
 bevdriver publish DIR [--dest D]            DIR's checkpoint as the committed one, with its manifest
@@ -42,6 +43,10 @@ def _main(argv: list[str]) -> int:
         from bevdriver.train_safety import _main as safety_main
 
         return safety_main(argv[1:])
+    if argv and argv[0] == "train-lane":
+        from bevdriver.train_lane import _main as lane_main
+
+        return lane_main(argv[1:])
     if argv and argv[0] == "recipe":
         from bevdriver.recipe import _main as recipe_main
 
@@ -60,6 +65,7 @@ def _main(argv: list[str]) -> int:
     for name, text in (("build-llm", "the tiny LLM as a local HF folder"), ("train-encoder", "stage 1"),
                        ("train", "stage 2 (--end-to-end: the stage-3 ablation)"),
                        ("train-safety", "the optional safety heads on a trained checkpoint's encoder"),
+                       ("train-lane", "the optional LiDAR lane head, on recorded frames"),
                        ("recipe", "a named training recipe, every stage, from nothing (resumable)"),
                        ("publish", "a recipe's checkpoint as the committed one, with its manifest")):
         sub.add_parser(name, help=text, add_help=False)

@@ -166,10 +166,14 @@ def decode_frame(files: Mapping[str, bytes]) -> FrameArrays:
             elif (im.height, im.width) != rgb.shape[1:3]:
                 raise ValueError(f"{rgb_file(c)}: expected {rgb.shape[1:3]} like the front camera, got {im.size[::-1]}")
             rgb[i] = np.asarray(im)
-    pts = np.load(io.BytesIO(files[LIDAR_FILE]), allow_pickle=False)
+    return FrameArrays(rgb, _lidar_of(files[LIDAR_FILE]))
+
+
+def _lidar_of(data: bytes) -> np.ndarray:
+    pts = np.load(io.BytesIO(data), allow_pickle=False)
     if pts.ndim != 2 or pts.shape[1] != len(LIDAR_COLUMNS):
         raise ValueError(f"{LIDAR_FILE}: expected (P, 4), got {pts.shape}")
-    return FrameArrays(rgb, pts.astype(np.float32))
+    return pts.astype(np.float32)
 
 
 def live_frame(cameras: Mapping[str, np.ndarray], lidar: np.ndarray) -> FrameArrays:
@@ -263,6 +267,13 @@ def read_clips(ep_dir: str | Path) -> list[dict]:
 
 def read_measurements(folder: str | Path) -> dict:
     return read_json(Path(folder) / MEASUREMENTS_FILE)
+
+
+def read_lidar(folder: str | Path) -> np.ndarray:
+    """(P, 4) float32 LiDAR of a recorded frame, as :func:`read_frame` gives it (without the cameras)."""
+    path = Path(folder) / LIDAR_FILE
+    with reading(path):
+        return _lidar_of(path.read_bytes())
 
 
 def read_detection(folder: str | Path) -> np.ndarray:

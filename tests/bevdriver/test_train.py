@@ -440,6 +440,45 @@ def test_the_safety_heads_are_fitted_alone_and_the_agent_caps_its_speed_with_the
     assert safety_main(["--data", str(data), "--init", str(base), "--out", str(tmp_path / "x"), "--occupied-p", "2"]) == 1
 
 
+def test_the_lane_head_is_fitted_on_recorded_frames_and_the_agent_moves_its_waypoints_with_it(data, encoder_run,
+                                                                                             tmp_path):
+    from bevdriver.agent import BEVDriverAgent
+    from bevdriver.lane import LaneConfig, lane_hash, lane_shift
+    from bevdriver.train_lane import LaneTrainConfig, main as lane_main, train_lane
+    from langauto.agents.base import Observation
+    from langauto.dataset import CAMERAS, frame_dir, read_frame
+
+    cfg = LaneTrainConfig(steps=4, batch_size=4, stride=4, val_towns="", log_every=1)
+    folder = train_lane(cfg, data, tmp_path / "lane", progress=False)
+    run = json.loads((tmp_path / "lane" / "run.json").read_text())
+    assert run["train_frames"] == 25 and run["held_out"] == {}  # 100 frames, every 4th; nothing held out
+    assert len((tmp_path / "lane" / "train_log.jsonl").read_text().splitlines()) == 4
+    with pytest.raises(ValueError, match="val_towns"):
+        train_lane(dataclasses.replace(cfg, val_towns="Town01"), data, tmp_path / "bad", progress=False)
+    assert lane_main(["--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")]) == 1
+    ckpt = train(TrainConfig(stage="pipeline", steps=1, save_every=100, **SMALL), data, tmp_path / "p",
+                 init=str(encoder_run[1]), progress=False)
+    assert BEVDriverAgent(str(ckpt)).lane is None  # off unless asked for
+    agent = BEVDriverAgent(str(ckpt), lane={"path": str(folder), "offset_gain": 1.0})
+    assert agent.lane.cfg == LaneConfig(offset_gain=1.0) and agent.provenance["lane"] == lane_hash(folder)
+    agent.reset(None)
+    frame = read_frame(frame_dir(next(p for p in data.iterdir() if p.is_dir()), 10))
+    agent.act(Observation(0, 0.0, 3.0, "Follow this road.", cameras=dict(zip(CAMERAS, frame.rgb)), lidar=frame.lidar))
+    seen = agent.last_lane
+    assert seen == agent.lane.estimate(frame.lidar)
+    # what drives is the model's own waypoints moved by the rule: the controller aims between the first two
+    import numpy as np
+
+    moved = lane_shift(agent.last_model_waypoints, seen, agent.lane.cfg)
+    assert np.allclose(agent.last_waypoints, moved) and not np.allclose(moved, agent.last_model_waypoints)
+    assert agent.last_notes["lane_offset_m"] == seen.offset_m and 0.0 <= agent.last_notes["lane_p_junction"] <= 1.0
+    assert agent.controller.last.aim_xy == pytest.approx(tuple((moved[0] + moved[1]) / 2))
+    for bad, match in (("nowhere", "not a lane folder"), ({"offset_gain": 1.0}, "path"), (True, "lane folder"),
+                       ({"path": str(folder), "cell_m": 0.5}, "raster")):
+        with pytest.raises(ValueError, match=match):
+            BEVDriverAgent(str(ckpt), lane=bad)
+
+
 def test_a_torn_last_log_line_is_dropped_and_a_broken_one_named():
     from bevdriver.train import _log_step
 

@@ -37,6 +37,7 @@ def test_live_frame_is_exactly_the_recorded_round_trip(tmp_path):
     D.write_frame(folder, D.encode_frame(cams, lidar))
     recorded = D.read_frame(folder)
     assert np.array_equal(recorded.rgb, live.rgb) and np.array_equal(recorded.lidar, live.lidar)
+    assert np.array_equal(D.read_lidar(folder), live.lidar)  # the LiDAR alone, as the whole frame gives it
     assert not list(folder.parent.glob("*.tmp"))
     # lossy as recorded: JPEG close to the input, LiDAR the float16 values
     assert np.abs(live.rgb.astype(int) - np.stack([cams[c] for c in D.CAMERAS])).mean() < 12  # +-20 pixel noise
@@ -78,6 +79,20 @@ def test_lidar_and_missing_files_are_checked():
     del files["lidar.npy"]
     with pytest.raises(KeyError, match="lidar.npy"):
         D.decode_frame(files)
+
+
+def test_a_broken_lidar_file_names_itself(tmp_path):
+    folder = D.frame_dir(tmp_path / "ep", 0)
+    D.write_frame(folder, D.encode_frame(_cameras(24, 32), _lidar(5)))
+    np.save(folder / D.LIDAR_FILE, np.zeros((5, 3), np.float16))
+    with pytest.raises(D.FileError, match=r"lidar\.npy: .*expected \(P, 4\)"):
+        D.read_lidar(folder)
+    (folder / D.LIDAR_FILE).write_bytes(b"garbage")
+    with pytest.raises(D.FileError, match=r"lidar\.npy"):
+        D.read_lidar(folder)
+    (folder / D.LIDAR_FILE).unlink()
+    with pytest.raises(D.FileError, match=r"lidar\.npy"):
+        D.read_lidar(folder)
 
 
 def test_labels_round_trip(tmp_path):
