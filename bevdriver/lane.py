@@ -7,7 +7,8 @@ there) and says the car's offset from its lane's centre, its heading against the
 it is in a junction. The rule (:func:`lane_shift`) moves the predicted waypoints sideways onto the
 lane it sees: ``-(offset_gain * offset + heading_gain * tan(heading) * x)`` at each waypoint's
 distance ``x`` ahead, weighted by P(not in a junction) (a junction has no lane to keep; the model's
-own waypoints turn there) and clipped to ``max_shift_m``.
+own waypoints turn there) and clipped to ``max_shift_m``; ``turn_gain`` (0: off) scales the waypoints' sideways offsets by
+``1 + turn_gain`` in a junction, weighted by P(junction) (the model's turns run wide).
 
 - the raster (:func:`lane_raster`): ``cell_m`` cells over x in [-behind_m, ahead_m) and y in
   [-side_m, side_m) of the ego frame; three channels per cell: the highest point's z + 1 (0 where
@@ -48,6 +49,7 @@ class LaneConfig:
     offset_gain: float = 0.7  # the rule: the share of the seen offset the waypoints are moved back by
     heading_gain: float = 0.7  # ... and of the seen heading error (times each waypoint's x)
     max_shift_m: float = 1.0  # no waypoint moves further sideways than this
+    turn_gain: float = 0.0  # in a junction (by P(junction)) the waypoints' sideways offsets are scaled by 1 + this
 
     def __post_init__(self):
         check_numbers(self)
@@ -119,10 +121,12 @@ class LaneNet(nn.Module):
 
 
 def lane_shift(waypoints: np.ndarray, seen: LaneEstimate, cfg: LaneConfig) -> np.ndarray:
-    """(N, 2) ego-frame waypoints moved sideways onto the lane the head sees (a new array)."""
+    """(N, 2) ego-frame waypoints moved sideways onto the lane the head sees, and their sideways offsets
+    scaled by ``1 + turn_gain`` in a junction (a new array)."""
     wp = np.array(waypoints, dtype=np.float64)
     dy = -(1.0 - seen.p_junction) * (cfg.offset_gain * seen.offset_m
                                      + cfg.heading_gain * math.tan(seen.heading_rad) * wp[:, 0])
+    dy += seen.p_junction * cfg.turn_gain * wp[:, 1]
     wp[:, 1] += np.clip(dy, -cfg.max_shift_m, cfg.max_shift_m)
     return wp
 

@@ -200,7 +200,7 @@ def train_lane(cfg: LaneTrainConfig, data, out: Path, lane: LaneConfig = LaneCon
     log.close()
     run = {"train": dataclasses.asdict(cfg), "data": [str(d) for d in ([data] if isinstance(data, (str, Path))
                                                                           else data)],
-           "train_frames": len(labels), "held_out_episodes": [Path(e).name for e in held],
+           "train_frames": len(labels), "held_out_episodes": [f"{Path(e).parent.name}/{Path(e).name}" for e in held],
            "load_s": round(load_s, 1), "wall_s": round(time.perf_counter() - t0, 1),
            "held_out": figures(net, torch.cat([episodes[e][1] for e in held]),
                                torch.cat([episodes[e][2] for e in held]), cfg) if held else {}}

@@ -58,6 +58,9 @@ def test_the_rule_moves_the_waypoints_back_onto_the_lane_outside_junctions_only(
     far = lane_shift(wp, LaneEstimate(-3.0, 0.0, 0.0), CFG)
     assert np.allclose(far[:, 1] - wp[:, 1], CFG.max_shift_m)  # clipped
     assert wp[0, 1] == 0.0  # a new array
+    tighter = lane_shift(wp, LaneEstimate(0.5, 0.05, 1.0), dataclasses.replace(CFG, turn_gain=0.3))
+    assert np.allclose(tighter[:, 1], 1.3 * wp[:, 1])  # in a junction the turn is taken tighter, the lane left alone
+    assert np.allclose(lane_shift(wp, LaneEstimate(0.0, 0.0, 0.0), dataclasses.replace(CFG, turn_gain=0.3)), wp)
 
 
 def test_a_moved_pose_moves_the_scene_and_the_labels_alike():
