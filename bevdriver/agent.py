@@ -15,7 +15,7 @@ fields (it is then on). ``pid`` (a dict of ``PIDConfig`` fields) overrides the c
 settings, e.g. ``{"turn_mode": "pursuit"}``. ``done_reset=True`` uses the completion flag as LMDrive
 does: where P(instruction done) passes 0.5, the history of frames is dropped (the instruction stays
 until the harness changes it). ``lane=DIR`` (not the paper's, off by default) adds ``bevdriver.lane``:
-a LiDAR lane head (a folder written by ``bevdriver train-lane``) sees the car's offset and heading in
+a LiDAR lane head (a folder written by ``bevdriver train-lane``; ``lane=true``: the committed one) sees the car's offset and heading in
 its lane, and the waypoints are moved sideways back onto it before anything else reads them; ``lane``
 may also be a dict ``{"path": DIR, ...}`` with the rule's ``LaneConfig`` fields (the gains, the clip).
 Nothing else reaches it: no route, no labels, no world state.
@@ -28,6 +28,7 @@ from pathlib import Path
 from langauto.agents.base import Agent, Observation, RouteInfo
 
 DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "tiny"
+DEFAULT_LANE = Path(__file__).parent / "checkpoints" / "lane-tiny"  # the committed lane head (lane=true)
 
 
 class BEVDriverAgent(Agent):
@@ -37,7 +38,7 @@ class BEVDriverAgent(Agent):
 
     def __init__(self, checkpoint: str | None = None, threads: int = 1, blank_instruction: bool = False,
                  safety: bool = True, guard: bool | dict = False, merge_lora: bool = False, done_reset: bool = False,
-                 pid: dict | None = None, lane: str | dict = ""):
+                 pid: dict | None = None, lane: bool | str | dict = False):
         import torch
 
         # one thread on purpose: with a second process busy beside it, OpenMP spin-waiting made a
@@ -145,13 +146,16 @@ class BEVDriverAgent(Agent):
         return control
 
 
-def _lane_folder(lane: str | dict) -> str:
+def _lane_folder(lane: bool | str | dict) -> str:
+    if isinstance(lane, bool):
+        return str(DEFAULT_LANE) if lane else ""
     return lane.get("path", "") if isinstance(lane, dict) else lane
 
 
-def _lane_head(lane: str | dict):
-    """The ``lane`` option: "" (off), a lane folder, or {"path": folder, LaneConfig rule fields...}."""
-    if not isinstance(lane, (str, dict)) or isinstance(lane, bool):
+def _lane_head(lane: bool | str | dict):
+    """The ``lane`` option: false or "" (off), true (the committed head), a lane folder, or {"path": folder,
+    LaneConfig rule fields...}."""
+    if not isinstance(lane, (bool, str, dict)):
         raise ValueError(f"lane: expected a lane folder (bevdriver train-lane's OUT/lane) or a dict with its \"path\", "
                          f"got {lane!r}")
     folder = _lane_folder(lane)

@@ -473,7 +473,10 @@ def test_the_lane_head_is_fitted_on_recorded_frames_and_the_agent_moves_its_wayp
     assert np.allclose(agent.last_waypoints, moved) and not np.allclose(moved, agent.last_model_waypoints)
     assert agent.last_notes["lane_offset_m"] == seen.offset_m and 0.0 <= agent.last_notes["lane_p_junction"] <= 1.0
     assert agent.controller.last.aim_xy == pytest.approx(tuple((moved[0] + moved[1]) / 2))
-    for bad, match in (("nowhere", "not a lane folder"), ({"offset_gain": 1.0}, "path"), (True, "lane folder"),
+    from bevdriver.agent import DEFAULT_LANE
+
+    assert BEVDriverAgent(str(ckpt), lane=True).provenance["lane"] == lane_hash(DEFAULT_LANE)  # the committed head
+    for bad, match in (("nowhere", "not a lane folder"), ({"offset_gain": 1.0}, "path"), (3, "lane folder"),
                        ({"path": str(folder), "cell_m": 0.5}, "raster")):
         with pytest.raises(ValueError, match=match):
             BEVDriverAgent(str(ckpt), lane=bad)
