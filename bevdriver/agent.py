@@ -14,10 +14,11 @@ speed so the car stops short of the first obstacle; ``guard`` may also be a dict
 fields (it is then on). ``pid`` (a dict of ``PIDConfig`` fields) overrides the checkpoint's controller
 settings, e.g. ``{"turn_mode": "pursuit"}``. ``done_reset=True`` uses the completion flag as LMDrive
 does: where P(instruction done) passes 0.5, the history of frames is dropped (the instruction stays
-until the harness changes it). ``lane=DIR`` (not the paper's, off by default) adds ``bevdriver.lane``:
-a LiDAR lane head (a folder written by ``bevdriver train-lane``; ``lane=true``: the committed one) sees the car's offset and heading in
-its lane, and the waypoints are moved sideways back onto it before anything else reads them; ``lane``
-may also be a dict ``{"path": DIR, ...}`` with the rule's ``LaneConfig`` fields (the gains, the clip).
+until the harness changes it). ``lane=true`` (not the paper's, off by default) adds ``bevdriver.lane``:
+the committed LiDAR lane head (``lane=DIR``: a folder written by ``bevdriver train-lane``) sees the car's
+offset and heading in its lane, and the waypoints are moved sideways back onto it (and, with a
+``turn_gain``, their turn tightened in a junction) before anything else reads them; ``lane`` may also
+be a dict ``{"path": DIR, ...}`` with the rule's ``LaneConfig`` fields (the gains, the clip).
 Nothing else reaches it: no route, no labels, no world state.
 """
 
@@ -156,8 +157,8 @@ def _lane_head(lane: bool | str | dict):
     """The ``lane`` option: false or "" (off), true (the committed head), a lane folder, or {"path": folder,
     LaneConfig rule fields...}."""
     if not isinstance(lane, (bool, str, dict)):
-        raise ValueError(f"lane: expected a lane folder (bevdriver train-lane's OUT/lane) or a dict with its \"path\", "
-                         f"got {lane!r}")
+        raise ValueError(f"lane: expected true, false, a lane folder (bevdriver train-lane's OUT/lane) or a dict "
+                         f"with its \"path\", got {lane!r}")
     folder = _lane_folder(lane)
     if not folder:
         if isinstance(lane, dict):
