@@ -71,7 +71,8 @@ def load_frames(data, cfg: LaneTrainConfig, lane: LaneConfig) -> dict[str, tuple
     """Per episode folder: (town, rasters (N, 3, R, W) float16, labels (N, 3): offset_m, heading_rad, junction)."""
     out = {}
     for ep in episodes_in(data):
-        town = D.read_json(ep / "episode.json").get("town", "")
+        # the town (for the held-out towns) from the recorder's episode.json; an episode without one is trained on
+        town = D.read_json(ep / "episode.json").get("town", "") if (ep / "episode.json").exists() else ""
         rasters, labels = [], []
         for folder in sorted((ep / D.FRAMES_DIR).iterdir())[::cfg.stride]:
             meas = D.read_measurements(folder)

@@ -195,3 +195,19 @@ def test_recipe_and_publish_options_are_one_error_line(capsys):
         assert bevdriver(argv) == 2
         err = capsys.readouterr().err
         assert err.startswith("error: ") and err.count("\n") == 1 and phrase in err
+
+
+def test_train_lane_on_broken_input_is_one_error_line(root, tmp_path, capsys):
+    out = str(tmp_path / "lane")
+    # the fixture's frames are written before recorder format 3: no centreline labels
+    assert bevdriver(["train-lane", "--data", str(root / "data"), "--out", out, "--steps", "1", "--quiet"]) == 1
+    _one_error(capsys, "000000/measurements.json: missing field 'route_offset_m'")
+    data = _broken(root, tmp_path, "data", "route_a/frames/000000/measurements.json",
+                   lambda m: {**m, "route_offset_m": 0.0, "route_heading_rad": 0.0})
+    (data / "route_a" / "frames" / "000000" / D.LIDAR_FILE).write_bytes(b"junk")
+    assert bevdriver(["train-lane", "--data", str(data), "--out", out, "--steps", "1", "--stride", "100"]) == 1
+    _one_error(capsys, "000000/lidar.npy")
+    assert bevdriver(["train-lane", "--data", str(root / "nothing"), "--out", out]) == 1
+    _one_error(capsys, "no index.json")
+    assert bevdriver(["train-lane", "--data", str(root / "data"), "--out", out, "--pose-p", "2"]) == 1
+    _one_error(capsys, "pose_p")
