@@ -98,7 +98,7 @@ class BEVDriverAgent(Agent):
     def reset(self, info: RouteInfo) -> None:
         self.model.new_episode()
         self.controller.reset()
-        self.last_limit = self.last_guard = None
+        self.last_limit = self.last_guard = self.last_lane = None
         self.resets = 0
 
     def act(self, obs: Observation):

@@ -35,6 +35,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from langauto import dataset as D
 from sumo_scenarios.configs import check_numbers, from_known
 
 HEADING_SCALE = 5.0  # the net predicts heading x this (radians to about metres at 5 m ahead)
@@ -143,8 +144,6 @@ def save_lane(net: LaneNet, folder: str | Path, run: dict | None = None) -> Path
 def load_lane(folder: str | Path, overrides: dict | None = None) -> LaneNet:
     """A lane folder's net in eval mode; ``overrides``: rule fields of LaneConfig to change (the gains, the
     clip), never the raster's, which the weights were fitted on."""
-    from langauto import dataset as D
-
     folder = Path(folder)
     if not (folder / "lane.pt").is_file() or not (folder / "lane.json").is_file():
         raise ValueError(f"{folder}: not a lane folder (expected lane.pt and lane.json, from bevdriver train-lane)")
@@ -163,8 +162,6 @@ def load_lane(folder: str | Path, overrides: dict | None = None) -> LaneNet:
 def lane_hash(folder: str | Path) -> str:
     """16 hex digits of SHA-256 over a lane folder's lane.pt and its config: what the result rows name."""
     import hashlib
-
-    from langauto import dataset as D
 
     folder = Path(folder)
     h = hashlib.sha256()

@@ -632,6 +632,23 @@ def _single_thread(_worker: int) -> None:
     torch.set_num_threads(1)
 
 
+class PartsMean:
+    """The loss parts averaged over each logging window: ``add`` returns their means on every
+    ``every``-th step and on the last one, else None."""
+
+    def __init__(self, every: int, steps: int):
+        self.every, self.steps, self.sums = every, steps, {}
+
+    def add(self, step: int, parts: dict[str, float]) -> dict[str, float] | None:
+        for k, v in parts.items():
+            self.sums[k] = self.sums.get(k, 0.0) + v
+        if step % self.every and step != self.steps:
+            return None
+        n = step % self.every or self.every
+        means, self.sums = {k: v / n for k, v in self.sums.items()}, {}
+        return means
+
+
 def _bar(total: int, desc: str, on: bool, initial: int = 0):
     if not on:
         return None

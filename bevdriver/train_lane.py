@@ -151,7 +151,7 @@ def figures(net: LaneNet, rasters: torch.Tensor, labels: torch.Tensor, cfg: Lane
 
 def train_lane(cfg: LaneTrainConfig, data, out: Path, lane: LaneConfig = LaneConfig(), progress: bool = True) -> Path:
     """Fit a lane head; returns its lane folder (OUT/lane)."""
-    from bevdriver.train import _bar
+    from bevdriver.train import PartsMean, _bar
 
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
@@ -171,7 +171,7 @@ def train_lane(cfg: LaneTrainConfig, data, out: Path, lane: LaneConfig = LaneCon
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.steps)
     g = torch.Generator().manual_seed(cfg.seed)
     log = (out / "train_log.jsonl").open("w")
-    bar, sums = _bar(cfg.steps, "lane head", progress), {}
+    bar, window = _bar(cfg.steps, "lane head", progress), PartsMean(cfg.log_every, cfg.steps)
     for step in range(1, cfg.steps + 1):
         idx = torch.randint(0, len(labels), (cfg.batch_size,), generator=g)
         x, y = rasters[idx].float(), labels[idx].clone()
@@ -187,13 +187,10 @@ def train_lane(cfg: LaneTrainConfig, data, out: Path, lane: LaneConfig = LaneCon
         loss.backward()
         opt.step()
         sched.step()
-        for k, v in parts.items():
-            sums[k] = sums.get(k, 0.0) + v
-        if step % cfg.log_every == 0 or step == cfg.steps:
-            k = step % cfg.log_every or cfg.log_every
-            log.write(json.dumps({"step": step, **{n: round(v / k, 5) for n, v in sums.items()}}) + "\n")
+        means = window.add(step, parts)
+        if means is not None:
+            log.write(json.dumps({"step": step, **{n: round(v, 5) for n, v in means.items()}}) + "\n")
             log.flush()
-            sums = {}
         if bar is not None:
             bar.update(1)
     if bar is not None:

@@ -129,7 +129,7 @@ def train_safety(cfg: SafetyTrainConfig, data: Path, init: Path, out: Path, rule
                  progress: bool = True, cache: Path | None = None) -> Path:
     """Fit the safety heads on ``init``'s frozen encoder; returns the new checkpoint folder. ``cache``: where
     the encoder's tokens are cached (default OUT/features; stage 2's folder of the same encoder serves)."""
-    from bevdriver.train import _bar, cache_features, plot_log
+    from bevdriver.train import PartsMean, _bar, cache_features, plot_log
 
     episodes = len(_episodes(Path(data)))
     if episodes == 0:
@@ -153,7 +153,7 @@ def train_safety(cfg: SafetyTrainConfig, data: Path, init: Path, out: Path, rule
     rng = random.Random(cfg.seed)
     n = len(train_split["light"])
     log = (out / "train_log.jsonl").open("w")
-    bar, sums, t0 = _bar(cfg.steps, "safety heads", progress), {}, time.perf_counter()
+    bar, window, t0 = _bar(cfg.steps, "safety heads", progress), PartsMean(cfg.log_every, cfg.steps), time.perf_counter()
     heads.train()
     for step in range(1, cfg.steps + 1):
         lr = cfg.lr * 0.5 * (1 + math.cos(math.pi * (step - 1) / cfg.steps))  # cosine to 0
@@ -165,15 +165,12 @@ def train_safety(cfg: SafetyTrainConfig, data: Path, init: Path, out: Path, rule
         opt.zero_grad()
         loss.backward()
         opt.step()
-        for k, v in parts.items():
-            sums[k] = sums.get(k, 0.0) + v
-        if step % cfg.log_every == 0 or step == cfg.steps:
-            k = step % cfg.log_every or cfg.log_every
-            row = {"step": step, "lr": lr, **{name: v / k for name, v in sums.items()},
+        means = window.add(step, parts)
+        if means is not None:
+            row = {"step": step, "lr": lr, **means,
                    "samples_per_s": round(step * cfg.batch_size / (time.perf_counter() - t0), 1)}
             log.write(json.dumps(row) + "\n")
             log.flush()
-            sums = {}
         if bar is not None:
             bar.update(1)
     if bar is not None:
